@@ -1,0 +1,41 @@
+"""Shared test fixtures and builders (hand-built tiny inputs)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def box_surface(extents, corner=(0.0, 0.0, 0.0)) -> tuple[np.ndarray, np.ndarray]:
+    """A closed, outward-oriented box surface [mm], minimum corner at ``corner``: (V (8,3), F (12,3))."""
+    import trimesh
+
+    m = trimesh.creation.box(extents=extents)
+    V = (
+        np.asarray(m.vertices, np.float64)
+        + np.asarray(extents, np.float64) / 2
+        + np.asarray(corner, np.float64)
+    )
+    return V, np.asarray(m.faces, np.int64)
+
+
+def concat_surfaces(*meshes) -> tuple[np.ndarray, np.ndarray]:
+    """Concatenate triangle surfaces into one (V,F)."""
+    V = np.concatenate([m[0] for m in meshes], axis=0)
+    offs = np.cumsum([0] + [len(m[0]) for m in meshes[:-1]])
+    F = np.concatenate([m[1] + o for m, o in zip(meshes, offs, strict=True)], axis=0)
+    return V, F
+
+
+def make_two_blocks(gap_mm: float, spacing_mm: float = 2.0):
+    """Two 5 x 4 x 4 mm blocks side by side along x, ``gap_mm`` apart (0: touching), as one face surface.
+
+    The gap is far thinner than a cell, so cells straddling it are duplicated (virtual copies) and the lattice
+    falls into two pieces. Returns (hexmesh, embedding); embedding["face"] holds vertices 0..7 of block A
+    (x in [0, 5]) and 8..15 of block B (x in [5 + gap, 10 + gap]).
+    """
+    from physface.voxelize import VoxelizeConfig, voxelize
+
+    a = box_surface((5.0, 4.0, 4.0))
+    b = box_surface((5.0, 4.0, 4.0), corner=(5.0 + gap_mm, 0.0, 0.0))
+    hexmesh, embedding, _ = voxelize(concat_surfaces(a, b), None, None, VoxelizeConfig(spacing_mm=spacing_mm))
+    return hexmesh, embedding

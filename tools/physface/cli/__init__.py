@@ -1,0 +1,40 @@
+"""The ``physface`` console script: one subcommand per pipeline stage.
+
+Shared options (``-v/-q``, ``--device``, ``--seed``, ``--no-progress``) are defined once in
+:mod:`physface.cli.options`; every command body reads its inputs, calls one library function and writes its
+outputs atomically.
+"""
+
+from __future__ import annotations
+
+import importlib
+
+import click
+
+#: subcommand name -> module under physface.cli (imported only when the command runs)
+COMMANDS = {
+    "voxelize": "voxelize",
+    "simulate": "simulate",
+}
+
+
+class LazyGroup(click.Group):
+    def list_commands(self, ctx):
+        return sorted(COMMANDS)
+
+    def get_command(self, ctx, name):
+        if name not in COMMANDS:
+            return None
+        module = importlib.import_module(f"physface.cli.{COMMANDS[name]}")
+        return module.command
+
+
+@click.group(cls=LazyGroup, context_settings={"help_option_names": ["-h", "--help"], "show_default": True})
+@click.version_option(package_name="physface")
+def main():
+    """physface: physics-based face animation driven by expression and style.
+
+    Each subcommand is one stage of the pipeline; it reads and writes files (see data_layout.md).
+
+    Example: physface voxelize --help
+    """

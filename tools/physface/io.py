@@ -1,0 +1,130 @@
+"""File formats shared by every stage: atomic ``.npz`` writes, checked loads, surface meshes.
+
+Conventions (data_layout.md): millimetres, float64, row-major arrays with one row per item, 0-based indices.
+Every ``.npz`` written by a stage carries a ``schema_version`` key and is read with ``allow_pickle=False``.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from collections.abc import Iterable, Mapping
+from contextlib import contextmanager
+from pathlib import Path
+
+import numpy as np
+
+SCHEMA_VERSION = 1
+
+
+class InputError(ValueError):
+    """Bad input: names the file and the problem in one sentence."""
+
+    def __init__(self, path: str | os.PathLike | None, problem: str):
+        self.path = None if path is None else str(path)
+        self.problem = problem
+        super().__init__(f"{self.path}: {problem}" if self.path else problem)
+
+
+@contextmanager
+def atomic_path(path: str | os.PathLike, suffix: str | None = None):
+    """Yield a temporary path next to ``path``; rename it onto ``path`` only if the block succeeds.
+
+    A failure leaves neither a partial file nor the temporary behind.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=suffix or path.suffix)
+    os.close(fd)
+    try:
+        yield Path(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def save_npz(path: str | os.PathLike, arrays: Mapping[str, np.ndarray]) -> None:
+    """Write ``arrays`` (plus ``schema_version``) to ``path`` atomically, uncompressed."""
+    payload = {k: np.asarray(v) for k, v in arrays.items()}
+    for k, v in payload.items():
+        if v.dtype == object:
+            raise TypeError(f"array {k!r} has dtype object; npz files between stages hold plain arrays only")
+    payload.setdefault("schema_version", np.int64(SCHEMA_VERSION))
+    with atomic_path(path, suffix=".npz") as tmp:
+        with open(tmp, "wb") as fh:
+            np.savez(fh, **payload)
+
+
+def load_npz(path: str | os.PathLike, required: Iterable[str] = ()) -> dict[str, np.ndarray]:
+    """Load an ``.npz`` into a dict, checking that the file exists and holds the ``required`` keys."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(path, "file not found")
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            data = {k: z[k] for k in z.files}
+    except Exception as exc:  # zipfile.BadZipFile, ValueError, OSError ...
+        raise InputError(path, f"not a readable .npz file ({exc})") from exc
+    missing = [k for k in required if k not in data]
+    if missing:
+        raise InputError(path, f"missing key(s) {', '.join(missing)}")
+    return data
+
+
+def load_surface(path: str | os.PathLike, scale: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    """Read a triangle surface from OBJ, PLY, OFF, STL or ``.npz`` (keys ``vertices``, ``faces``).
+
+    Polygons are triangulated; vertex order is the file's own (OBJ ``v`` lines, never split at UV seams).
+
+    Returns
+    -------
+    V : (V,3) float64, vertex positions [mm] (file units times ``scale``)
+    F : (F,3) int64, triangle vertex indices
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(path, "file not found")
+    ext = path.suffix.lower()
+    if ext == ".npz":
+        data = load_npz(path, required=("vertices", "faces"))
+        V, F = data["vertices"], data["faces"]
+    elif ext in (".obj", ".ply", ".off", ".stl"):
+        import igl
+
+        try:
+            V, F = igl.read_triangle_mesh(str(path))[:2]
+        except Exception as exc:
+            raise InputError(path, f"cannot be read as a mesh ({exc})") from exc
+    else:
+        raise InputError(path, f"unsupported mesh format {ext!r} (expected .obj, .ply, .off, .stl or .npz)")
+    V = np.ascontiguousarray(V, dtype=np.float64) * float(scale)
+    F = np.ascontiguousarray(F, dtype=np.int64)
+    check_surface(path, V, F)
+    return V, F
+
+
+def check_surface(path, V: np.ndarray, F: np.ndarray) -> None:
+    """Raise :class:`InputError` unless ``V`` (n,3) finite and ``F`` (m,3) a valid, non-empty triangle list."""
+    if V.ndim != 2 or V.shape[1] != 3 or F.ndim != 2 or F.shape[1] != 3:
+        raise InputError(path, f"expected vertices (n,3) and triangles (m,3), got {V.shape} and {F.shape}")
+    if len(V) == 0 or len(F) == 0:
+        raise InputError(path, "the mesh is empty")
+    if not np.isfinite(V).all():
+        bad = int((~np.isfinite(V)).any(axis=1).sum())
+        raise InputError(path, f"{bad} vertices have NaN or infinite coordinates")
+    if F.min() < 0 or F.max() >= len(V):
+        raise InputError(path, f"triangle indices out of range [0, {len(V)})")
+
+
+def save_surface(path: str | os.PathLike, V: np.ndarray, F: np.ndarray) -> None:
+    """Write a triangle surface atomically: ``.npz`` (``vertices``, ``faces``) or OBJ/PLY via libigl."""
+    path = Path(path)
+    if path.suffix.lower() == ".npz":
+        save_npz(path, {"vertices": np.asarray(V, np.float64), "faces": np.asarray(F, np.int64)})
+        return
+    import igl
+
+    with atomic_path(path) as tmp:
+        igl.write_triangle_mesh(str(tmp), np.asarray(V, np.float64), np.asarray(F, np.int64))

@@ -1,0 +1,66 @@
+"""The simulator as one differentiable layer: ``x = simulate(sim, A, bone_targets)``.
+
+Forward runs the Projective Dynamics solve of :class:`physface.sim.ShapeTargetingSim`; backward solves one
+DiffPD adjoint system per frame (never differentiating through the PD iterations) and returns gradients for
+the per-Gauss-point actuations A (T,H,8,3,3) (symmetrized: for a 6-dof parameterization autograd then sums the
+two off-diagonal entries) and for the bone targets (T,B,3).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import torch
+
+from .sim import ShapeTargetingSim, SolveInfo
+
+
+@dataclass
+class LayerStats:
+    """Filled by :func:`simulate`: forward SolveInfo and, after backward, the adjoint statistics."""
+
+    forward: SolveInfo | None = None
+    backward: dict = field(default_factory=dict)
+
+
+class _SimulateFunction(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx, A, bone_targets, x0, sim: ShapeTargetingSim, stats: LayerStats):
+        x, info, eq = sim.forward(
+            A.detach(),
+            None if bone_targets is None else bone_targets.detach(),
+            None if x0 is None else x0.detach(),
+        )
+        stats.forward = info
+        ctx.sim, ctx.eq, ctx.stats = sim, eq, stats
+        ctx.has_p = bone_targets is not None
+        return x.to(A.dtype)
+
+    @staticmethod
+    def backward(ctx, gx):
+        sim, eq = ctx.sim, ctx.eq
+        lam, astats = sim.adjoint(eq, gx.detach())
+        ctx.stats.backward = astats
+        gA, gp = sim.parameter_gradients(eq, lam, p_given=ctx.has_p)
+        return gA, gp, None, None, None
+
+
+def simulate(
+    sim: ShapeTargetingSim,
+    A: torch.Tensor,
+    bone_targets: torch.Tensor | None = None,
+    x0: torch.Tensor | None = None,
+    stats: LayerStats | None = None,
+) -> torch.Tensor:
+    """Equilibrium node positions x (T,N,3) [mm] for actuations A (T,H,8,3,3) and bone targets (T,B,3) [mm].
+
+    Differentiable with respect to ``A`` and ``bone_targets``; ``x0`` (T,N,3) is a warm start only. Pass a
+    :class:`LayerStats` to receive iteration counts, residuals and adjoint statistics.
+    """
+    return _SimulateFunction.apply(A, bone_targets, x0, sim, stats if stats is not None else LayerStats())
+
+
+def sym_from6(a6: torch.Tensor) -> torch.Tensor:
+    """(..., 6) -> symmetric (..., 3, 3), order (xx, yy, zz, yz, xz, xy)."""
+    xx, yy, zz, yz, xz, xy = a6.unbind(-1)
+    return torch.stack([xx, xy, xz, xy, yy, yz, xz, yz, zz], dim=-1).reshape(*a6.shape[:-1], 3, 3)

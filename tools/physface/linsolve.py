@@ -1,0 +1,86 @@
+"""Sparse Cholesky factorization of the constant Projective Dynamics matrix, behind one small interface.
+
+Backends (measured on our lattice matrices in bench/RESULTS.md, chosen in the README):
+- ``cholmod``: SuiteSparse CHOLMOD through scikit-sparse (CPU; supernodal, fastest to factor here),
+- ``cholespy``: cholespy (CPU and CUDA; solves take torch tensors on the factor's device),
+- ``superlu``: scipy's SuperLU (a general LU; the slow baseline).
+``auto`` picks CHOLMOD on the CPU when scikit-sparse is installed, cholespy otherwise (always on CUDA).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+
+import numpy as np
+import scipy.sparse as sp
+import torch
+
+log = logging.getLogger("physface.linsolve")
+
+BACKENDS = ("auto", "cholmod", "cholespy", "superlu")
+
+
+def cholmod_available() -> bool:
+    try:
+        import sksparse.cholmod  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+class Factor:
+    """A factorization of a sparse SPD matrix ``K`` (n,n). ``solve(B)`` takes and returns (n,k) torch tensors."""
+
+    backend: str
+    factor_seconds: float
+
+    def __init__(self, K: sp.spmatrix, backend: str = "auto", device: torch.device | str = "cpu"):
+        device = torch.device(device)
+        if backend not in BACKENDS:
+            raise ValueError(f"unknown linear solver backend {backend!r}; expected one of {BACKENDS}")
+        if backend == "auto":
+            backend = "cholmod" if device.type == "cpu" and cholmod_available() else "cholespy"
+        if backend in ("cholmod", "superlu") and device.type != "cpu":
+            raise ValueError(f"backend {backend!r} runs on the CPU only; use cholespy on {device}")
+        self.backend, self.device, self.n = backend, device, K.shape[0]
+        K = sp.csc_matrix(K)
+        t0 = time.perf_counter()
+        if backend == "cholmod":
+            from sksparse.cholmod import cholesky
+
+            self._f = cholesky(K)
+        elif backend == "cholespy":
+            from cholespy import CholeskySolverD, MatrixType
+
+            coo = K.tocoo()
+            self._f = CholeskySolverD(
+                self.n,
+                torch.as_tensor(coo.row.astype(np.int32), device=device),
+                torch.as_tensor(coo.col.astype(np.int32), device=device),
+                torch.as_tensor(coo.data.astype(np.float64), device=device),
+                MatrixType.COO,
+            )
+        else:
+            from scipy.sparse.linalg import splu
+
+            self._f = splu(K)
+        self.factor_seconds = time.perf_counter() - t0
+        log.debug(
+            "factored %d x %d (%d nnz) with %s in %.3f s", self.n, self.n, K.nnz, backend, self.factor_seconds
+        )
+
+    def solve(self, B: torch.Tensor) -> torch.Tensor:
+        """Solve ``K X = B`` for B (n,k) float64 on this factor's device."""
+        if B.shape[0] != self.n:
+            raise ValueError(f"right-hand side must have {self.n} rows, got {tuple(B.shape)}")
+        if self.backend == "cholespy":
+            B = B.contiguous()
+            if self.device.type == "cuda" and B.ndim == 2 and B.shape[1] > 128:
+                return torch.cat([self.solve(B[:, i : i + 128]) for i in range(0, B.shape[1], 128)], dim=1)
+            X = torch.empty_like(B)
+            self._f.solve(B, X)
+            return X
+        Bn = B.detach().cpu().numpy()
+        Xn = self._f(Bn) if self.backend == "cholmod" else self._f.solve(np.asfortranarray(Bn))
+        return torch.from_numpy(np.ascontiguousarray(Xn)).to(B.device)
