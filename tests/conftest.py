@@ -10,11 +10,7 @@ def box_surface(extents, corner=(0.0, 0.0, 0.0)) -> tuple[np.ndarray, np.ndarray
     import trimesh
 
     m = trimesh.creation.box(extents=extents)
-    V = (
-        np.asarray(m.vertices, np.float64)
-        + np.asarray(extents, np.float64) / 2
-        + np.asarray(corner, np.float64)
-    )
+    V = np.asarray(m.vertices, np.float64) + np.asarray(extents, np.float64) / 2 + np.asarray(corner, np.float64)
     return V, np.asarray(m.faces, np.int64)
 
 

@@ -22,7 +22,8 @@ def random_rotations(n, gen):
     w, x, y, z = q
     return torch.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w),
                         2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w),
-                        2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]).reshape(3, 3, n)  # fmt: skip
+                        2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+                       ).reshape(3, 3, n)  # fmt: skip
 
 
 def bar(shape=(4, 2, 2), h=2.0):
@@ -320,8 +321,6 @@ def test_backends_agree(backend):
     m, fixed = bar()
     gen = torch.Generator().manual_seed(15)
     A = actuation(1, m.n_hexes, gen)
-    x_ref, _, _ = ShapeTargetingSim(m, SimConfig(rtol=1e-11, backend="cholespy"), fixed_nodes=fixed).forward(
-        A
-    )
+    x_ref, _, _ = ShapeTargetingSim(m, SimConfig(rtol=1e-11, backend="cholespy"), fixed_nodes=fixed).forward(A)
     x, _, _ = ShapeTargetingSim(m, SimConfig(rtol=1e-11, backend=backend), fixed_nodes=fixed).forward(A)
     assert (x - x_ref).abs().max() < 1e-8

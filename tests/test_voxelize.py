@@ -57,9 +57,7 @@ def test_box_cell_count_and_exact_embedding(extents, expected):
 
 def test_box_finer_sampling_same_cells():
     V, F = box_surface((7.0, 5.0, 3.0))
-    counts = [
-        voxelize((V, F), None, None, VoxelizeConfig(spacing_mm=2.0, subsamples=s))[2].n_cells for s in (2, 6)
-    ]
+    counts = [voxelize((V, F), None, None, VoxelizeConfig(spacing_mm=2.0, subsamples=s))[2].n_cells for s in (2, 6)]
     assert counts == [4 * 3 * 2, 4 * 3 * 2]
 
 
@@ -145,9 +143,7 @@ def test_shell_depth_limits_tissue():
 def test_library_errors():
     V, F = box_surface((10.0, 10.0, 10.0))
     with pytest.raises(InputError, match="face.obj.*budget"):
-        voxelize(
-            (V, F), None, None, VoxelizeConfig(spacing_mm=0.5, max_cells=1000), paths={"face": "face.obj"}
-        )
+        voxelize((V, F), None, None, VoxelizeConfig(spacing_mm=0.5, max_cells=1000), paths={"face": "face.obj"})
     far = box_surface((4.0, 4.0, 4.0), corner=(50.0, 0.0, 0.0))
     with pytest.raises(InputError, match="jaw.obj.*inside the face"):
         voxelize((V, F), None, far, VoxelizeConfig(spacing_mm=2.0), paths={"mandible": "jaw.obj"})
@@ -205,9 +201,7 @@ def test_cli_writes_all_outputs(tmp_path):
 
     V, F = box_surface((1.0, 0.6, 0.4))  # in cm
     face = _write_obj(tmp_path / "face.obj", V, F)
-    res = _run(
-        tmp_path, "--face", face, "--units-scale", "10", "--config", '{"spacing_mm": 2.0, "subsamples": 3}'
-    )
+    res = _run(tmp_path, "--face", face, "--units-scale", "10", "--config", '{"spacing_mm": 2.0, "subsamples": 3}')
     assert res.exit_code == 0, res.output
     hexmesh = HexMesh.from_npz(tmp_path / "out" / "hexmesh.npz")
     emb = Embedding.from_npz(tmp_path / "out" / "embedding.npz", n_hexes=hexmesh.n_hexes)

@@ -82,7 +82,5 @@ class Embedding:
             if f"{name}_faces" in d:
                 faces[name] = np.asarray(d[f"{name}_faces"], np.int64)
         if not surfaces:
-            raise InputError(
-                path, f"no embedded surface found (expected keys like face_hex; one of {SURFACES})"
-            )
+            raise InputError(path, f"no embedded surface found (expected keys like face_hex; one of {SURFACES})")
         return cls(surfaces=surfaces, faces=faces)

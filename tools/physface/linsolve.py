@@ -66,9 +66,7 @@ class Factor:
 
             self._f = splu(K)
         self.factor_seconds = time.perf_counter() - t0
-        log.debug(
-            "factored %d x %d (%d nnz) with %s in %.3f s", self.n, self.n, K.nnz, backend, self.factor_seconds
-        )
+        log.debug("factored %d x %d (%d nnz) with %s in %.3f s", self.n, self.n, K.nnz, backend, self.factor_seconds)
 
     def solve(self, B: torch.Tensor) -> torch.Tensor:
         """Solve ``K X = B`` for B (n,k) float64 on this factor's device."""

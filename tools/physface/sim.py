@@ -438,9 +438,7 @@ class ShapeTargetingSim:
         v[:, self.free] = vf
         return v
 
-    def adjoint(
-        self, eq: Equilibrium, g: torch.Tensor, rtol: float | None = None
-    ) -> tuple[torch.Tensor, dict]:
+    def adjoint(self, eq: Equilibrium, g: torch.Tensor, rtol: float | None = None) -> tuple[torch.Tensor, dict]:
         """Solve ``H lam = g`` (free DOFs) for the upstream gradient g (T,N,3). Returns lam (T,N,3), stats."""
         rtol = self.config.adjoint_rtol if rtol is None else rtol
         self._prepare_adjoint(eq)

@@ -73,9 +73,7 @@ class VoxelizeConfig:
         if self.shell_depth_mm is not None and not self.shell_depth_mm > 0:
             raise ValueError(f"shell_depth_mm must be > 0 or null, got {self.shell_depth_mm}")
         if not 0.0 <= self.min_bone_inside_fraction <= 1.0:
-            raise ValueError(
-                f"min_bone_inside_fraction must lie in [0, 1], got {self.min_bone_inside_fraction}"
-            )
+            raise ValueError(f"min_bone_inside_fraction must lie in [0, 1], got {self.min_bone_inside_fraction}")
         if not 0.0 < self.winding_threshold < 1.0:
             raise ValueError(f"winding_threshold must lie in (0, 1), got {self.winding_threshold}")
 
@@ -85,9 +83,7 @@ class VoxelizeConfig:
         known = {f.name for f in fields(cls)}
         unknown = sorted(set(values) - known)
         if unknown:
-            raise ValueError(
-                f"unknown voxelize setting(s) {', '.join(unknown)}; known: {', '.join(sorted(known))}"
-            )
+            raise ValueError(f"unknown voxelize setting(s) {', '.join(unknown)}; known: {', '.join(sorted(known))}")
         if "spacing_mm" not in values:
             raise ValueError("spacing_mm is required")
         return cls(**values)
@@ -169,9 +165,7 @@ def _subdivide(T: np.ndarray, max_edge: float) -> np.ndarray:
             break
         a, b, c = B[:, 0], B[:, 1], B[:, 2]
         ab, bc, ca = (a + b) / 2, (b + c) / 2, (c + a) / 2
-        T = np.concatenate(
-            [np.stack(t, axis=1) for t in ((a, ab, ca), (ab, b, bc), (ca, bc, c), (ab, bc, ca))], axis=0
-        )
+        T = np.concatenate([np.stack(t, axis=1) for t in ((a, ab, ca), (ab, b, bc), (ca, bc, c), (ab, bc, ca))], axis=0)
     return np.concatenate(done, axis=0) if done else np.zeros((0, 3, 3))
 
 
@@ -531,9 +525,7 @@ def voxelize(
     tester = _SegmentTester(list(surfaces.values()))
     ti = np.concatenate([t[0] for t in edges_test])
     tj = np.concatenate([t[1] for t in edges_test])
-    crossing = tester.crosses(
-        np.concatenate([t[2] for t in edges_test]), np.concatenate([t[3] for t in edges_test])
-    )
+    crossing = tester.crosses(np.concatenate([t[2] for t in edges_test]), np.concatenate([t[3] for t in edges_test]))
     n_tested = len(ti)
     E = np.concatenate(edges_free + [np.stack([ti[~crossing], tj[~crossing]], 1)], axis=0)
     bar.update()
@@ -602,9 +594,7 @@ def voxelize(
         emb = origin + h * (hex_ijk[hx] + u)
         clamp = np.linalg.norm(emb - V, axis=1)
         clamp[valid] = 0.0
-        emb_s[n] = SurfaceEmbedding(
-            hex=hx, weights=trilinear_weights(u), attached=valid.copy(), clamp_mm=clamp
-        )
+        emb_s[n] = SurfaceEmbedding(hex=hx, weights=trilinear_weights(u), attached=valid.copy(), clamp_mm=clamp)
         report_s[n] = {
             "n_vertices": int(len(V)),
             "n_attached": int(valid.sum()),

@@ -33,9 +33,7 @@ def common_options(func):
     @click.option("-q", "--quiet", count=True, help="Less log output (repeatable).")
     @click.option("--device", default="cpu", show_default=True, help="Torch device: cpu or cuda[:i].")
     @click.option("--seed", default=0, show_default=True, type=int, help="Random seed.")
-    @click.option(
-        "--no-progress", is_flag=True, help="Hide progress bars (they hide themselves off a terminal)."
-    )
+    @click.option("--no-progress", is_flag=True, help="Hide progress bars (they hide themselves off a terminal).")
     @functools.wraps(func)
     def wrapper(*args, verbose, quiet, device, seed, no_progress, **kwargs):
         _setup_logging(verbose, quiet)
@@ -57,6 +55,4 @@ def check_device(device: str) -> None:
     except (RuntimeError, ValueError) as exc:
         raise click.BadParameter(f"unknown device {device!r}", param_hint="--device") from exc
     if dev.type == "cuda" and not torch.cuda.is_available():
-        raise click.BadParameter(
-            "CUDA requested but torch sees no GPU on this machine", param_hint="--device"
-        )
+        raise click.BadParameter("CUDA requested but torch sees no GPU on this machine", param_hint="--device")

@@ -21,23 +21,15 @@ from .options import common_options
 )
 @click.option("--skull", type=click.Path(dir_okay=False), default=None, help="Skull (upper bone) surface.")
 @click.option("--mandible", type=click.Path(dir_okay=False), default=None, help="Mandible surface.")
-@click.option(
-    "--spacing-mm", type=float, default=None, help="Cell edge length h [mm] (or spacing_mm in --config)."
-)
+@click.option("--spacing-mm", type=float, default=None, help="Cell edge length h [mm] (or spacing_mm in --config).")
 @click.option("--out-hexmesh", required=True, type=click.Path(dir_okay=False), help="Output hexmesh.npz.")
 @click.option("--out-embedding", required=True, type=click.Path(dir_okay=False), help="Output embedding.npz.")
-@click.option(
-    "--out-vtu", type=click.Path(dir_okay=False), default=None, help="Optional lattice.vtu for viewing."
-)
+@click.option("--out-vtu", type=click.Path(dir_okay=False), default=None, help="Optional lattice.vtu for viewing.")
 @click.option("--out-report", type=click.Path(dir_okay=False), default=None, help="Optional report.json.")
 @click.option("--units-scale", type=float, default=1.0, help="Multiply input coordinates (10 for cm -> mm).")
 @click.option("--subsamples", type=int, default=None, help="Samples per cell and axis [default: 4].")
-@click.option(
-    "--max-cells", type=int, default=None, help="Cell budget of the bounding-box lattice [default: 2e6]."
-)
-@click.option(
-    "--shell-depth-mm", type=float, default=None, help="Limit tissue to this depth under the skin [mm]."
-)
+@click.option("--max-cells", type=int, default=None, help="Cell budget of the bounding-box lattice [default: 2e6].")
+@click.option("--shell-depth-mm", type=float, default=None, help="Limit tissue to this depth under the skin [mm].")
 @click.option("--config", "config_json", default=None, help="VoxelizeConfig fields as a JSON object.")
 @common_options
 def command(

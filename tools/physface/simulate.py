@@ -1,0 +1,145 @@
+"""Running the simulator on files: bone targets from the embedding and jaw transforms, batched frames.
+
+The bone attachment ties every attached skull vertex to its rest position and every attached mandible vertex
+to ``R_t p + t_t`` for the frame's jaw transform ``[[R_t, t_t], [0, 1]]`` (p the vertex's embedded rest
+position, so identity transforms and ``A = I`` return the rest shape exactly).
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+import torch
+from tqdm.auto import tqdm
+
+from .embedding import Embedding
+from .io import InputError, load_npz, save_npz
+from .lattice import HexMesh
+from .sim import ShapeTargetingSim, SimConfig
+
+log = logging.getLogger("physface.simulate")
+
+
+@dataclass
+class SimulationInputs:
+    """Everything one run needs. A (T,H,8,3,3); jaw (T,4,4) or None; fixed (n,) node indices or None."""
+
+    hexmesh: HexMesh
+    A: np.ndarray
+    embedding: Embedding | None = None
+    jaw: np.ndarray | None = None
+    fixed: np.ndarray | None = None
+
+    @classmethod
+    def load(cls, hexmesh, actuation, embedding=None, jaw=None, fixed=None) -> SimulationInputs:
+        mesh = HexMesh.from_npz(hexmesh)
+        A = load_npz(actuation, required=("A",))["A"]
+        H = mesh.n_hexes
+        if A.ndim != 5 or A.shape[1:] != (H, 8, 3, 3):
+            raise InputError(actuation, f"A must be (T,{H},8,3,3) for this hex mesh, got {A.shape}")
+        if A.shape[0] == 0:
+            raise InputError(actuation, "A holds no frame")
+        if not np.isfinite(A).all():
+            frames = np.flatnonzero(~np.isfinite(A).reshape(len(A), -1).all(1))
+            raise InputError(actuation, f"A holds NaN or infinite values in frames {frames[:10].tolist()}")
+        if np.abs(A - np.swapaxes(A, -1, -2)).max() > 1e-9 * max(1.0, np.abs(A).max()):
+            raise InputError(actuation, "A must be symmetric (A[..., i, j] == A[..., j, i])")
+        emb = Embedding.from_npz(embedding, n_hexes=H) if embedding else None
+        T = None
+        if jaw:
+            T = load_npz(jaw, required=("transforms",))["transforms"]
+            if T.shape != (len(A), 4, 4):
+                raise InputError(jaw, f"transforms must be ({len(A)},4,4) to match A, got {T.shape}")
+            if not np.isfinite(T).all():
+                raise InputError(jaw, "transforms hold NaN or infinite values")
+            Rj = T[:, :3, :3]
+            err = np.abs(Rj @ np.swapaxes(Rj, 1, 2) - np.eye(3)).max()
+            if err > 1e-6 or (np.linalg.det(Rj) <= 0).any():
+                raise InputError(jaw, f"transforms are not rigid (rotation error {err:.2g})")
+            if emb is None or "mandible" not in emb:
+                raise InputError(jaw, "jaw transforms given but no embedding with a mandible (--embedding)")
+        fx = None
+        if fixed:
+            fx = np.asarray(load_npz(fixed, required=("nodes",))["nodes"], np.int64).ravel()
+            if len(fx) and (fx.min() < 0 or fx.max() >= mesh.n_nodes):
+                raise InputError(fixed, f"node indices out of range [0, {mesh.n_nodes})")
+        if emb is None and fx is None:
+            raise InputError(hexmesh, "nothing holds the lattice: give --embedding (bones) or --fixed nodes")
+        return cls(hexmesh=mesh, A=A, embedding=emb, jaw=T, fixed=fx)
+
+
+@dataclass
+class SimulationResult:
+    """nodes (T,N,3) [mm]; face (T,V,3) [mm] or None; iterations (T,); residual (T,); seconds (T,)."""
+
+    nodes: np.ndarray
+    face: np.ndarray | None
+    iterations: np.ndarray
+    residual: np.ndarray
+    seconds: np.ndarray
+    face_faces: np.ndarray | None = None
+
+    def save(self, path) -> None:
+        arrays = {"nodes": self.nodes, "iterations": self.iterations, "residual": self.residual,
+                  "seconds": self.seconds}  # fmt: skip
+        if self.face is not None:
+            arrays["face"] = self.face
+            if self.face_faces is not None:
+                arrays["faces"] = self.face_faces
+        save_npz(path, arrays)
+
+
+def build_simulator(inputs: SimulationInputs, config: SimConfig, device="cpu"):
+    """The simulator plus a function giving the bone targets (t,B,3) of frames ``frames``."""
+    mesh, emb = inputs.hexmesh, inputs.embedding
+    blocks, rests, is_jaw = [], [], []
+    if emb is not None:
+        for name in ("skull", "mandible"):
+            if name in emb and emb[name].attached.any():
+                W = emb[name].matrix(mesh.hexes, mesh.n_nodes, only_attached=True)
+                blocks.append(W)
+                rests.append(W @ mesh.nodes)
+                is_jaw.append(np.full(W.shape[0], name == "mandible"))
+    attachment = sp.vstack(blocks).tocsr() if blocks else None
+    sim = ShapeTargetingSim(mesh, config, attachment=attachment, fixed_nodes=inputs.fixed, device=device)
+    if attachment is None:
+        return sim, lambda frames: None
+    rest = np.concatenate(rests)
+    jaw_mask = np.concatenate(is_jaw)
+
+    def targets(frames: np.ndarray) -> torch.Tensor:
+        p = np.repeat(rest[None], len(frames), axis=0)
+        if inputs.jaw is not None:
+            T = inputs.jaw[frames]
+            p[:, jaw_mask] = np.einsum("tij,bj->tbi", T[:, :3, :3], rest[jaw_mask]) + T[:, None, :3, 3]
+        return torch.as_tensor(p, device=sim.device)
+
+    return sim, targets
+
+
+def run_simulation(inputs: SimulationInputs, config: SimConfig, device="cpu", batch: int = 16,
+                   progress: bool = False) -> SimulationResult:  # fmt: skip
+    """Solve all frames, ``batch`` at a time, each batch warm-started from the last solution."""
+    sim, targets = build_simulator(inputs, config, device)
+    T = len(inputs.A)
+    nodes = np.empty((T, sim.N, 3))
+    its, res, secs = np.zeros(T, np.int64), np.zeros(T), np.zeros(T)
+    prev = None
+    for start in tqdm(range(0, T, batch), desc="simulate", unit="batch", disable=not progress):
+        frames = np.arange(start, min(T, start + batch))
+        A = torch.as_tensor(inputs.A[frames], device=sim.device)
+        x0 = None if prev is None else prev.expand(len(frames), -1, -1)
+        x, info, _ = sim.forward(A, targets(frames), x0=x0)
+        nodes[frames] = x.cpu().numpy()
+        its[frames], res[frames] = info.iterations, info.residual
+        secs[frames] = info.seconds["total"] / len(frames)
+        prev = x[-1:]
+    face = faces = None
+    if inputs.embedding is not None and "face" in inputs.embedding:
+        Wf = inputs.embedding["face"].matrix(inputs.hexmesh.hexes, sim.N)
+        face = np.stack([Wf @ n for n in nodes])
+        faces = inputs.embedding.faces.get("face")
+    return SimulationResult(nodes=nodes, face=face, iterations=its, residual=res, seconds=secs, face_faces=faces)
