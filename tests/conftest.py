@@ -2,7 +2,13 @@
 
 from __future__ import annotations
 
-import numpy as np
+import os
+
+# before numpy loads: multithreaded BLAS is erratic on small VMs; pyvista renders off-screen through EGL
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
+
+import numpy as np  # noqa: E402
 
 
 def box_surface(extents, corner=(0.0, 0.0, 0.0)) -> tuple[np.ndarray, np.ndarray]:

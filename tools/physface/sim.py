@@ -63,7 +63,7 @@ class SimConfig:
     """Forward stop: ||grad E(x)|| <= rtol * ||grad E(rest)||."""
     max_iter: int = 2000
     """Forward iteration cap; frames not converged by then raise ConvergenceError."""
-    anderson: int = 5
+    anderson: int = 10
     """Anderson history size (0 = plain Projective Dynamics)."""
     adjoint_rtol: float = 1e-6
     """Backward stop: ||H lam - g|| <= adjoint_rtol * ||g||."""
