@@ -17,5 +17,5 @@ simulate:
   anderson: 10                    # Anderson history size (0: plain Projective Dynamics)
   adjoint_rtol: 1.0e-6            # backward stop: ||H lam - g|| <= adjoint_rtol ||g||
   adjoint_max_iter: 500           # conjugate-gradient cap before the direct fallback
-  polar_tol: 1.0e-10              # error bound of the polar rotations
+  polar_tol: null                 # error bound of the polar rotations (null: rtol / 100)
   backend: auto                   # sparse Cholesky: auto (CHOLMOD on CPU if installed, else cholespy)

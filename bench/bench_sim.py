@@ -38,7 +38,6 @@ def timed(fn, repeat=5):
 
 def run_size(name: str, plain_cap: int, anderson: int) -> dict:
     from fields import box_problem
-
     from physface import polar as pol
     from physface.actuation import smooth_random_actuation
     from physface.linsolve import Factor, cholmod_available
@@ -63,6 +62,9 @@ def run_size(name: str, plain_cap: int, anderson: int) -> dict:
 
     A = smooth_random_actuation(mesh, seed=0)
     A_pert = smooth_random_actuation(mesh, seed=0, scale=1.05)
+    t0 = time.perf_counter()
+    sim.forward(A)  # first call: also pays for first-touch memory
+    out["forward_first_call_s"] = time.perf_counter() - t0
     x, info, eq = sim.forward(A)
     out["forward"] = {
         "iterations": int(info.iterations[0]),
@@ -106,15 +108,15 @@ def run_size(name: str, plain_cap: int, anderson: int) -> dict:
 
     def local():
         M = pol.matmul(sim.deformation_gradient(x), Ac)
-        Rn, _ = pol.polar_rotation(M, R, tol=cfg.polar_tol)
+        Rn, _ = pol.polar_rotation(M, R, tol=sim.polar_tol)
         return pol.matmul(Rn, Ac)
 
     t_local, P = timed(local)
     t_rhs, b = timed(lambda: sim.divergence(P)[:, sim.free] - sim.fixed_coupling)
     t_solve, _ = timed(lambda: sim._solve(b))
     M = pol.matmul(F, Ac)
-    t_polar_cold, _ = timed(lambda: pol.polar_rotation(M, tol=cfg.polar_tol))
-    t_polar_warm, _ = timed(lambda: pol.polar_rotation(M, R, tol=cfg.polar_tol))
+    t_polar_cold, _ = timed(lambda: pol.polar_rotation(M, tol=sim.polar_tol))
+    t_polar_warm, _ = timed(lambda: pol.polar_rotation(M, R, tol=sim.polar_tol))
     t_svd, _ = timed(lambda: pol._svd_rotation(M.reshape(3, 3, -1)), 3)
     out["iteration_ms"] = {
         "local": 1e3 * t_local,

@@ -8,7 +8,6 @@ from pathlib import Path
 import jsonschema
 import pytest
 import yaml
-
 from physface.sim import SimConfig
 from physface.voxelize import VoxelizeConfig
 

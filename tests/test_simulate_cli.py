@@ -7,7 +7,6 @@ import pytest
 import torch
 from click.testing import CliRunner
 from conftest import box_surface, make_two_blocks
-
 from physface.actuation import identity_actuation
 from physface.cli import main
 from physface.io import load_npz, save_npz, save_surface

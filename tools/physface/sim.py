@@ -69,8 +69,9 @@ class SimConfig:
     """Backward stop: ||H lam - g|| <= adjoint_rtol * ||g||."""
     adjoint_max_iter: int = 500
     """Conjugate-gradient cap before the direct fallback."""
-    polar_tol: float = 1e-10
-    """Error bound of the polar rotations (max abs entry); 1e-10 keeps the gradient exact to ~1e-8."""
+    polar_tol: float | None = None
+    """Error bound of the polar rotations (max abs entry); None: rtol / 100, so the local step's error stays
+    well below the forward tolerance."""
     backend: str = "auto"
     """Sparse Cholesky backend: auto, cholmod, cholespy or superlu."""
 
@@ -105,6 +106,7 @@ class Equilibrium:
     F: torch.Tensor
     R: torch.Tensor
     Minv: torch.Tensor | None = None
+    C: torch.Tensor | None = None  # dP/dF per Gauss point, (9,9,T,H,8): C[a, b] = dP_a / dF_b (row-major 3x3)
 
 
 class ShapeTargetingSim:
@@ -131,6 +133,7 @@ class ShapeTargetingSim:
         self.N, self.H = N, H
         self.w = h**3 / 8.0
         self.mu = float(config.mu)
+        self.polar_tol = config.polar_tol if config.polar_tol is not None else max(config.rtol * 1e-2, 1e-15)
         self.kappa = float(config.attachment_weight) * self.mu * h
         dev = dict(device=self.device, dtype=self.dtype)
         self.D = torch.as_tensor(gauss_gradients(h), **dev)  # (8 q, 3 j, 8 k)
@@ -267,7 +270,7 @@ class ShapeTargetingSim:
         """
         F = self.deformation_gradient(x)
         M = pol.matmul(F, A)
-        R, _ = pol.polar_rotation(M, R0, tol=self.config.polar_tol)
+        R, _ = pol.polar_rotation(M, R0, tol=self.polar_tol)
         P = pol.matmul(R, A)
         E = 0.5 * self.mu * self.w * ((F - P) ** 2).sum(dim=(0, 1, 3, 4))
         b = self.divergence(P)
@@ -416,9 +419,19 @@ class ShapeTargetingSim:
 
     # ---------------------------------------------------------------- backward
     def _prepare_adjoint(self, eq: Equilibrium) -> None:
+        """Cache the polar differential operator and the 9x9 projection Jacobian of every Gauss point."""
         if eq.Minv is None:
             M = pol.matmul(eq.F, eq.A)
             eq.Minv = pol.polar_differential_operator(eq.R, M)
+        if eq.C is None:
+            shape = eq.A.shape[2:]
+            C = torch.empty(9, 9, *shape, dtype=self.dtype, device=self.device)
+            unit = torch.zeros(3, 3, *([1] * len(shape)), dtype=self.dtype, device=self.device)
+            for b in range(9):
+                unit.zero_()
+                unit[b // 3, b % 3] = 1.0
+                C[:, b] = self.dP_dF(eq, unit).reshape(9, *shape)
+            eq.C = C
 
     def dP_dF(self, eq: Equilibrium, dF: torch.Tensor) -> torch.Tensor:
         """Directional derivative of the projection P = polar(F A) A along dF (3,3,T,H,8)."""
@@ -426,9 +439,15 @@ class ShapeTargetingSim:
         return pol.matmul(dR, eq.A)
 
     def hessian_apply(self, eq: Equilibrium, v: torch.Tensor) -> torch.Tensor:
-        """H v on free DOFs for v (T,n_free,3): ``K v - G^T mu w dP/dF G v``."""
-        dF = self.deformation_gradient(self._full_zero(v))
-        delta = self.divergence(self.dP_dF(eq, dF))[:, self.free]
+        """H v on free DOFs for v (T,n_free,3): ``K v - G^T mu w dP/dF G v`` (dP/dF from the 9x9 cache)."""
+        dF = self.deformation_gradient(self._full_zero(v)).reshape(9, *eq.C.shape[2:])
+        dP = torch.empty_like(dF)
+        for a in range(9):
+            o = dP[a]
+            torch.mul(eq.C[a, 0], dF[0], out=o)
+            for b in range(1, 9):
+                o.addcmul_(eq.C[a, b], dF[b])
+        delta = self.divergence(dP.reshape(3, 3, *dP.shape[1:]))[:, self.free]
         return self._K_apply(v) - delta
 
     def _full_zero(self, vf: torch.Tensor) -> torch.Tensor:
@@ -491,20 +510,7 @@ class ShapeTargetingSim:
         """Assembled (3 n_free, 3 n_free) Hessian of frame t (DOF order node-major: 3*i + c)."""
         self._prepare_adjoint(eq)
         H_, D = self.H, self.D
-        # dP/dF as a 9x9 matrix per Gauss point, by applying the differential to the 9 unit directions
-        sub = Equilibrium(
-            x=eq.x[t : t + 1],
-            A=eq.A[:, :, t : t + 1],
-            F=eq.F[:, :, t : t + 1],
-            R=eq.R[:, :, t : t + 1],
-            Minv=eq.Minv[:, :, t : t + 1],
-        )
-        basis = torch.eye(9, dtype=self.dtype, device=self.device).reshape(9, 3, 3)
-        cols = []
-        for a in range(9):
-            dF = basis[a].reshape(3, 3, 1, 1, 1).expand(3, 3, 1, H_, 8)
-            cols.append(self.dP_dF(sub, dF).reshape(9, H_, 8))
-        C = torch.stack(cols, dim=1).permute(2, 3, 0, 1)  # (H,8,9 out,9 in)
+        C = eq.C[:, :, t].permute(2, 3, 0, 1)  # (H,8,9 out,9 in)
         # B_q: (9, 24) maps hex corner coordinates (k, c) to F[c, j]
         B = torch.zeros(8, 3, 3, 8, 3, dtype=self.dtype, device=self.device)  # q, c, j, k, c'
         for c in range(3):

@@ -82,10 +82,10 @@ properties:
         minimum: 1
         default: 500
       polar_tol:
-        description: Error bound (max abs entry) of the batched polar rotations.
-        type: number
+        description: Error bound (max abs entry) of the batched polar rotations; null means rtol / 100.
+        type: [number, "null"]
         exclusiveMinimum: 0
-        default: 1.0e-10
+        default: null
       backend:
         description: Sparse Cholesky backend of the constant PD matrix.
         type: string

@@ -14,14 +14,27 @@ log = logging.getLogger("physface.simulate")
 
 @click.command("simulate")
 @click.option("--hexmesh", required=True, type=click.Path(dir_okay=False), help="hexmesh.npz (physface voxelize).")
-@click.option("--embedding", type=click.Path(dir_okay=False), default=None,
-              help="embedding.npz; its skull and mandible vertices are attached to their bones.")
-@click.option("--actuation", required=True, type=click.Path(dir_okay=False),
-              help="A.npz with A (T,H,8,3,3) symmetric actuations.")
-@click.option("--jaw", type=click.Path(dir_okay=False), default=None,
-              help="jaw.npz with transforms (T,4,4): the mandible's rigid motion per frame (identity if absent).")
-@click.option("--fixed", type=click.Path(dir_okay=False), default=None,
-              help="fixed.npz with nodes (n,): node indices held at rest.")
+@click.option(
+    "--embedding",
+    type=click.Path(dir_okay=False),
+    default=None,
+    help="embedding.npz; its skull and mandible vertices are attached to their bones.",
+)
+@click.option(
+    "--actuation", required=True, type=click.Path(dir_okay=False), help="A.npz with A (T,H,8,3,3) symmetric actuations."
+)
+@click.option(
+    "--jaw",
+    type=click.Path(dir_okay=False),
+    default=None,
+    help="jaw.npz with transforms (T,4,4): the mandible's rigid motion per frame (identity if absent).",
+)
+@click.option(
+    "--fixed",
+    type=click.Path(dir_okay=False),
+    default=None,
+    help="fixed.npz with nodes (n,): node indices held at rest.",
+)
 @click.option("--out", required=True, type=click.Path(dir_okay=False), help="Output sim.npz.")
 @click.option("--config", "config_json", default=None, help="Simulator settings (SimConfig fields) as JSON.")
 @click.option("--batch", type=int, default=16, show_default=True, help="Frames solved together.")
@@ -38,8 +51,8 @@ def command(hexmesh, embedding, actuation, jaw, fixed, out, config_json, batch, 
         physface simulate --hexmesh results/id0/voxelize/hexmesh.npz
         --embedding results/id0/voxelize/embedding.npz --actuation A.npz --jaw jaw.npz --out sim.npz
     """
-    from ..simulate import SimulationInputs, run_simulation
     from ..sim import SimConfig
+    from ..simulate import SimulationInputs, run_simulation
 
     try:
         cfg = SimConfig.from_dict(json.loads(config_json) if config_json else None)
@@ -50,5 +63,10 @@ def command(hexmesh, embedding, actuation, jaw, fixed, out, config_json, batch, 
     inputs = SimulationInputs.load(hexmesh, actuation, embedding=embedding, jaw=jaw, fixed=fixed)
     result = run_simulation(inputs, cfg, device=device, batch=batch, progress=progress)
     result.save(out)
-    log.info("wrote %s (%d frames, iterations %d..%d)", out, len(result.iterations), result.iterations.min(),
-             result.iterations.max())
+    log.info(
+        "wrote %s (%d frames, iterations %d..%d)",
+        out,
+        len(result.iterations),
+        result.iterations.min(),
+        result.iterations.max(),
+    )
