@@ -424,14 +424,7 @@ class ShapeTargetingSim:
             M = pol.matmul(eq.F, eq.A)
             eq.Minv = pol.polar_differential_operator(eq.R, M)
         if eq.C is None:
-            shape = eq.A.shape[2:]
-            C = torch.empty(9, 9, *shape, dtype=self.dtype, device=self.device)
-            unit = torch.zeros(3, 3, *([1] * len(shape)), dtype=self.dtype, device=self.device)
-            for b in range(9):
-                unit.zero_()
-                unit[b // 3, b % 3] = 1.0
-                C[:, b] = self.dP_dF(eq, unit).reshape(9, *shape)
-            eq.C = C
+            eq.C = projection_jacobian(eq.R, eq.A, eq.Minv)
 
     def dP_dF(self, eq: Equilibrium, dF: torch.Tensor) -> torch.Tensor:
         """Directional derivative of the projection P = polar(F A) A along dF (3,3,T,H,8)."""
@@ -550,6 +543,30 @@ class ShapeTargetingSim:
         if self.W is not None and p_given:
             gp = self.kappa * self.embed(self.W, lam)
         return gA, gp
+
+
+def projection_jacobian(R: torch.Tensor, A: torch.Tensor, Minv: torch.Tensor) -> torch.Tensor:
+    """dP/dF of the shape-targeting projection ``P = polar(F A) A`` per Gauss point: (9,9,*b).
+
+    For ``dF = e_i e_j^T``: ``R^T dF A = r_i a_j^T`` (r_i, a_j rows i of R and j of A), so
+    ``w = Minv (a_j x r_i)`` and ``dP = R [w]_x A = sum_m w_m Z_m`` with the three ``Z_m = R [e_m]_x A``.
+    """
+    shape = A.shape[2:]
+    eye = torch.eye(3, dtype=A.dtype, device=A.device)
+    Z = [pol.matmul(R, pol.matmul(pol.hat(eye[m].reshape(3, *([1] * len(shape))).expand(3, *shape)), A))
+         for m in range(3)]  # fmt: skip
+    C = torch.empty(9, 9, *shape, dtype=A.dtype, device=A.device)
+    for i in range(3):
+        r = R[i]
+        for j in range(3):
+            a = A[j]
+            cross = torch.stack([a[1] * r[2] - a[2] * r[1], a[2] * r[0] - a[0] * r[2], a[0] * r[1] - a[1] * r[0]])
+            w = (Minv * cross.unsqueeze(0)).sum(1)
+            Cb = C[:, 3 * i + j].reshape(3, 3, *shape)
+            torch.mul(Z[0], w[0], out=Cb)
+            Cb.addcmul_(Z[1], w[1])
+            Cb.addcmul_(Z[2], w[2])
+    return C
 
 
 def _sel(p, idx):
