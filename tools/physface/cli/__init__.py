@@ -15,6 +15,8 @@ import click
 COMMANDS = {
     "voxelize": "voxelize",
     "simulate": "simulate",
+    "project-blendshapes": "project_blendshapes",
+    "pretrain-mapping": "pretrain_mapping",
 }
 
 
