@@ -1,0 +1,58 @@
+"""IPC contact: two blocks pushed into each other stay apart with the barrier, and interpenetrate without it."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from conftest import make_two_blocks
+from physface.actuation import identity_actuation
+from physface.contact import ContactConfig, ContactSolver
+from physface.sim import ShapeTargetingSim, SimConfig
+
+ipctk = pytest.importorskip("ipctk", reason="the IPC Toolkit bindings (ipctk) are not installed")
+
+
+def _pushing_blocks(gap=0.3, stretch=1.12):
+    mesh, emb = make_two_blocks(gap)
+    n, labels = mesh.components()
+    piece_a = labels[emb["face"].hex[0]]
+    x = mesh.nodes[:, 0]
+    fixed = np.flatnonzero((x <= x.min() + 1e-9) | (x >= x.max() - 1e-9))
+    sim = ShapeTargetingSim(mesh, SimConfig(rtol=1e-8), fixed_nodes=fixed)
+    A = identity_actuation(1, mesh.n_hexes)
+    A[0, torch.as_tensor(labels == piece_a), :, 0, 0] = stretch  # block A grows towards block B
+    W = emb["face"].matrix(mesh.hexes, mesh.n_nodes)
+    return sim, A, W, emb.faces["face"]
+
+
+def test_barrier_keeps_pushed_blocks_apart():
+    sim, A, W, faces = _pushing_blocks()
+    solver = ContactSolver(sim, W, faces, ContactConfig(dhat_mm=0.1, rtol=1e-6))
+    x_free, _, _ = sim.forward(A)
+    assert solver.has_intersections(x_free[0].numpy())  # without contact the blocks overlap
+    x, st = solver.solve(A, None, sim.mesh.nodes)
+    assert not solver.has_intersections(x)
+    assert st.converged and 0 < st.min_distance_mm < 0.1 and st.n_collisions > 0
+    # block A is held back: its far face moved less than without contact, and block B is pushed
+    face = W @ x
+    face_free = W @ x_free[0].numpy()
+    assert face[:8, 0].max() < face_free[:8, 0].max() - 0.1
+    assert (face[8:, 0] - (W[8:] @ sim.mesh.nodes)[:, 0]).max() > 1e-3
+
+
+def test_without_contact_activity_the_solution_is_the_forward_solve():
+    sim, A, W, faces = _pushing_blocks(gap=0.3, stretch=1.02)  # 0.1 mm growth: never within dhat
+    solver = ContactSolver(sim, W, faces, ContactConfig(dhat_mm=0.05, rtol=1e-7))
+    x, st = solver.solve(A, None, sim.mesh.nodes)
+    x_free, _, _ = sim.forward(A)
+    assert st.n_collisions == 0 and st.converged
+    assert np.abs(x - x_free[0].numpy()).max() < 1e-5
+
+
+def test_intersecting_start_state_is_refused():
+    sim, A, W, faces = _pushing_blocks()
+    solver = ContactSolver(sim, W, faces, ContactConfig(dhat_mm=0.1))
+    x_free, _, _ = sim.forward(A)
+    with pytest.raises(ValueError, match="collision-free"):
+        solver.solve(A, None, x_free[0].numpy())

@@ -1,0 +1,248 @@
+"""Contact-aware quasi-static solve with the IPC Toolkit (paper section 4.4, Eq. 10-13; method.md section 3).
+
+Solves ``min_x E(x) + kappa_B B(W_c x)`` per frame, where E is the shape-targeting + attachment energy of
+:class:`physface.sim.ShapeTargetingSim`, ``p = W_c x`` the collision proxy (the collision-prone part of the
+embedded face, e.g. the lips) and B ipctk's clamped log barrier over its vertex-triangle and edge-edge pairs
+closer than ``dhat``. Every iteration is a Newton step: the direction solves
+``(K - Delta + W_c^T hess(B) W_c) dx = -grad`` by conjugate gradients preconditioned with the prefactored K
+(truncated at negative curvature), the barrier Hessian PSD-projected by ipctk; the step is capped (length and
+ipctk's CCD ``compute_collision_free_stepsize``) and a backtracking line search on the total energy keeps it
+decreasing. Barrier stiffness: ipctk's adaptive ``initial_barrier_stiffness`` / ``update_barrier_stiffness``.
+
+A frame must start collision-free (the previous frame's result or the rest shape); the barrier and CCD keep
+every iterate collision-free. The barrier and CCD come from ipctk: nothing here re-implements them.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, fields
+
+import numpy as np
+import scipy.sparse as sp
+import torch
+
+from .sim import ConvergenceError, Equilibrium, ShapeTargetingSim
+
+log = logging.getLogger("physface.contact")
+
+
+@dataclass(frozen=True)
+class ContactConfig:
+    """Settings of the contact solve (config key ``contact``)."""
+
+    dhat_mm: float = 0.2
+    """Barrier activation distance [mm]."""
+    barrier_stiffness: float | None = None
+    """Fixed barrier stiffness, or None for ipctk's adaptive stiffness."""
+    rtol: float = 1e-5
+    """Stop: ||grad (E + B)|| <= rtol * ||grad E(rest)|| (plus a few iterations without progress)."""
+    max_iter: int = 100
+    """Newton iteration cap per frame."""
+    max_step_mm: float = 1.0
+    """Largest node displacement of one iteration [mm] (long CCD sweeps are slow and memory hungry)."""
+    cg_max_iter: int = 200
+    """Conjugate-gradient cap per Newton direction."""
+
+    @classmethod
+    def from_dict(cls, d: dict | None) -> ContactConfig:
+        d = dict(d or {})
+        names = {f.name for f in fields(cls)}
+        unknown = sorted(set(d) - names)
+        if unknown:
+            raise ValueError(f"unknown contact setting(s) {unknown}; known: {sorted(names)}")
+        cfg = cls(**d)
+        if not cfg.dhat_mm > 0 or not cfg.max_step_mm > 0 or cfg.max_iter < 1:
+            raise ValueError("dhat_mm and max_step_mm must be positive and max_iter >= 1")
+        return cfg
+
+
+@dataclass
+class ContactStats:
+    """Per-frame statistics of a contact solve."""
+
+    iterations: int
+    residual: float
+    min_distance_mm: float
+    n_collisions: int
+    barrier_stiffness: float
+    seconds: float
+    converged: bool
+
+
+class ContactSolver:
+    """IPC contact on the embedded collision proxy of one lattice.
+
+    sim : the identity's simulator (its factorization is the CG preconditioner)
+    proxy_weights : sparse (Vc,N) trilinear weights of the collision proxy vertices
+    proxy_faces : (Fc,3) triangles over the proxy vertices
+    """
+
+    def __init__(self, sim: ShapeTargetingSim, proxy_weights: sp.spmatrix, proxy_faces: np.ndarray,
+                 config: ContactConfig = ContactConfig()):  # fmt: skip
+        import ipctk
+
+        self.ipctk, self.sim, self.config = ipctk, sim, config
+        self.Wc = sp.csr_matrix(proxy_weights)
+        if self.Wc.shape[1] != sim.N:
+            raise ValueError(f"proxy weights must have {sim.N} columns, got {self.Wc.shape}")
+        self.WcT = self.Wc.T.tocsr()
+        faces = np.asarray(proxy_faces, np.int32)
+        rest = np.asfortranarray(self.Wc @ sim.mesh.nodes)
+        self.mesh = ipctk.CollisionMesh(rest, np.asfortranarray(ipctk.edges(faces)), np.asfortranarray(faces))
+        self.barrier = ipctk.BarrierPotential(config.dhat_mm, 1.0)
+        # additive CCD (conservative, fast near contact) rather than tight-inclusion's default, which took seconds
+        # per call on nearly touching triangles
+        self.ccd = ipctk.AdditiveCCD()
+        self.bbox_diagonal = float(np.linalg.norm(np.ptp(rest, axis=0)))
+        Kd = sim.K_ff_scipy.diagonal()
+        self.average_stiffness = float(Kd.mean())  # plays IPC's "average mass" in the quasi-static setting
+        self.free = sim.free.cpu().numpy()
+
+    # ------------------------------------------------------------------ proxy helpers
+    def proxy(self, x: np.ndarray) -> np.ndarray:
+        """(N,3) nodes -> (Vc,3) proxy vertices (Fortran order for ipctk)."""
+        return np.asfortranarray(self.Wc @ x)
+
+    def has_intersections(self, x: np.ndarray) -> bool:
+        return bool(self.ipctk.has_intersections(self.mesh, self.proxy(x)))
+
+    def _barrier(self, P, kappa, collisions):
+        B = kappa * self.barrier(collisions, self.mesh, P)
+        g = kappa * self.barrier.gradient(collisions, self.mesh, P).reshape(-1, 3)
+        return B, self.WcT @ g
+
+    # ------------------------------------------------------------------ solve
+    def solve(
+        self, A: torch.Tensor, bone_targets: torch.Tensor | None, x0: np.ndarray
+    ) -> tuple[np.ndarray, ContactStats]:
+        """Contact-aware equilibrium of one frame: A (1,H,8,3,3), bone targets (1,B,3) or None, x0 (N,3)."""
+        ipctk, sim, cfg = self.ipctk, self.sim, self.config
+        t0 = time.perf_counter()
+        Ac, p = sim._prepare(A, bone_targets)
+        x = np.array(x0, dtype=np.float64)
+        if self.has_intersections(x):
+            raise ValueError("the start state of the contact solve intersects itself; start from a collision-free "
+                             "state (the previous frame's result or the rest shape)")  # fmt: skip
+        rest = sim.rest[None]
+        ref = float(sim.local_step(rest, Ac, p)[4].norm().clamp_min(sim.gradient_floor))
+
+        def energy(xn, R0=None):
+            xt = torch.as_tensor(xn, device=sim.device)[None]
+            F, R, E, b, grad = sim.local_step(xt, Ac, p, R0=R0)
+            return float(E[0]), grad[0].cpu().numpy(), F, R
+
+        E, gE, F, R = energy(x)
+        P = self.proxy(x)
+        collisions = ipctk.NormalCollisions()
+        collisions.build(self.mesh, P, cfg.dhat_mm)
+        if cfg.barrier_stiffness is not None:
+            kappa, kappa_max = float(cfg.barrier_stiffness), float(cfg.barrier_stiffness)
+        else:
+            gE_full = np.zeros_like(x)
+            gE_full[self.free] = gE
+            gB_unit = self.WcT @ self.barrier.gradient(collisions, self.mesh, P).reshape(-1, 3)
+            kappa, kappa_max = ipctk.initial_barrier_stiffness(
+                self.bbox_diagonal, self.barrier.barrier, cfg.dhat_mm, self.average_stiffness,
+                gE_full.ravel(), gB_unit.ravel())  # fmt: skip
+            kappa = max(kappa, 1e-12)
+        dmin_prev = collisions.compute_minimum_distance(self.mesh, P) if len(collisions) else np.inf
+        it, res, converged = 0, np.inf, False
+        for it in range(1, cfg.max_iter + 1):
+            B, gB = self._barrier(P, kappa, collisions)
+            g = gE + gB[self.free]
+            res = float(np.linalg.norm(g)) / ref
+            if res <= cfg.rtol:
+                converged = True
+                it -= 1
+                break
+            eq = Equilibrium(x=torch.as_tensor(x, device=sim.device)[None], A=Ac, F=F, R=R)
+            sim._prepare_adjoint(eq)
+            HB = kappa * self.barrier.hessian(collisions, self.mesh, P, ipctk.PSDProjectionMethod.CLAMP)
+            d = self._newton_direction(eq, HB, g, min(0.5, np.sqrt(res)))
+            dx = np.zeros_like(x)
+            dx[self.free] = d
+            step = min(1.0, cfg.max_step_mm / max(float(np.abs(dx).max()), 1e-300))
+            P1 = np.asfortranarray(self.Wc @ (x + step * dx))
+            step *= ipctk.compute_collision_free_stepsize(self.mesh, P, P1, narrow_phase_ccd=self.ccd)
+            total = E + B
+            slope = float((g * d).sum())
+            accepted = False
+            while step > 1e-12:
+                xn = x + step * dx
+                Pn = self.proxy(xn)
+                cn = ipctk.NormalCollisions()
+                cn.build(self.mesh, Pn, cfg.dhat_mm)
+                En, gEn, Fn, Rn = energy(xn, R)
+                Bn = kappa * self.barrier(cn, self.mesh, Pn)
+                if En + Bn <= total + 1e-4 * step * slope:
+                    accepted = True
+                    break
+                step *= 0.5
+            if not accepted:
+                log.debug("contact: line search stalled at iteration %d (residual %.3g)", it, res)
+                break
+            x, P, collisions, E, gE, F, R = xn, Pn, cn, En, gEn, Fn, Rn
+            if cfg.barrier_stiffness is None and len(collisions):
+                dmin = collisions.compute_minimum_distance(self.mesh, P)
+                kappa = ipctk.update_barrier_stiffness(dmin_prev, dmin, kappa_max, kappa, self.bbox_diagonal)
+                dmin_prev = dmin
+        dmin = float(np.sqrt(collisions.compute_minimum_distance(self.mesh, P))) if len(collisions) else np.inf
+        stats = ContactStats(iterations=it, residual=res, min_distance_mm=dmin, n_collisions=len(collisions),
+                             barrier_stiffness=float(kappa), seconds=time.perf_counter() - t0,
+                             converged=converged)  # fmt: skip
+        return x, stats
+
+    def _newton_direction(self, eq: Equilibrium, HB: sp.spmatrix, g: np.ndarray, forcing: float) -> np.ndarray:
+        """Truncated PCG on (K - Delta + Wc^T HB Wc) d = -g (free DOFs, (n_free,3)), K^-1 preconditioner."""
+        sim = self.sim
+        free = self.free
+
+        def H(v: np.ndarray) -> np.ndarray:
+            vt = torch.as_tensor(v, device=sim.device)[None]
+            out = sim.hessian_apply(eq, vt)[0].cpu().numpy()
+            if HB.nnz:
+                vf = np.zeros((sim.N, 3))
+                vf[free] = v
+                out += (self.WcT @ (HB @ (self.Wc @ vf).ravel()).reshape(-1, 3))[free]
+            return out
+
+        def Kinv(r: np.ndarray) -> np.ndarray:
+            return sim._solve(torch.as_tensor(r, device=sim.device)[None])[0].cpu().numpy()
+
+        d = np.zeros_like(g)
+        r = -g
+        z = Kinv(r)
+        q = z.copy()
+        rz = float((r * z).sum())
+        gnorm = float(np.linalg.norm(g))
+        for k in range(self.config.cg_max_iter):
+            Hq = H(q)
+            qHq = float((q * Hq).sum())
+            if qHq <= 0:  # negative curvature: keep what we have (or the preconditioned gradient)
+                return d if k else z
+            alpha = rz / qHq
+            d += alpha * q
+            r -= alpha * Hq
+            if np.linalg.norm(r) <= forcing * gnorm:
+                break
+            z = Kinv(r)
+            rz_new = float((r * z).sum())
+            q = z + (rz_new / rz) * q
+            rz = rz_new
+        return d
+
+
+def solve_sequence(solver: ContactSolver, A: torch.Tensor, bone_targets: torch.Tensor | None, x0: np.ndarray,
+                   raise_on_failure: bool = False):  # fmt: skip
+    """Frames one after another, each started from the previous result. Returns nodes (T,N,3) and stats."""
+    out, stats = [], []
+    x = x0
+    for t in range(A.shape[0]):
+        x, st = solver.solve(A[t : t + 1], None if bone_targets is None else bone_targets[t : t + 1], x)
+        out.append(x)
+        stats.append(st)
+        if not st.converged and raise_on_failure:
+            raise ConvergenceError("contact solve", [t], [st.residual])
+    return np.stack(out), stats
