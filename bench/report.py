@@ -39,10 +39,10 @@ def main(path=HERE / "results.json"):
             "|---|---|---|---|---|---|---|---|"]  # fmt: skip
     for s in r["sizes"]:
         i = s["iteration_ms"]
-        out.append(f"| {s['size']} | {s['gauss_points']} | {i['local']:.1f} | {i['rhs']:.1f} | {i['solve']:.1f} | "
-                   f"{i['polar_closed_form_cold']:.1f} | {i['polar_warm']:.1f} | {i['polar_batched_svd']:.1f} |")  # fmt: skip
+        cells = [i[k] for k in ("local", "rhs", "solve", "polar_closed_form_cold", "polar_warm", "polar_batched_svd")]
+        out.append(f"| {s['size']} | {s['gauss_points']} | " + " | ".join(f"{c:.1f}" for c in cells) + " |")
     out += ["", "Anderson history size (forward from rest, iterations / seconds):", "",
-            "| box | " + " | ".join(f"m = {m}" for m in (5, r["anderson"], 15) if True) + " |", "|---|---|---|---|"]
+            "| box | " + " | ".join(f"m = {m}" for m in (5, r["anderson"], 15)) + " |", "|---|---|---|---|"]
     for s in r["sizes"]:
         sw = dict(s["anderson_sweep"])
         sw[str(r["anderson"])] = {"iterations": s["forward"]["iterations"], "seconds": s["forward"]["seconds"]}
