@@ -1,0 +1,60 @@
+"""Constraint generator: Lipschitz normalization bounds, the rest state at initialization, rigid jaw output."""
+
+from __future__ import annotations
+
+import torch
+from physface.networks import ConstraintGenerator, LipschitzLinear, NetworkConfig, axis_angle_to_matrix
+
+
+def test_lipschitz_layer_is_the_identity_at_init_and_bounds_the_inf_norm():
+    torch.manual_seed(0)
+    layer = LipschitzLinear(8, 5, lipschitz=True)
+    assert torch.allclose(layer.normalized_weight(), layer.weight, atol=1e-6)
+    with torch.no_grad():
+        layer.c.fill_(-1.0)  # bound softplus(-1) = 0.313
+    x, y = torch.randn(100, 8), torch.randn(100, 8)
+    lhs = (layer(x) - layer(y)).abs().amax(1)
+    rhs = layer.bound() * (x - y).abs().amax(1)
+    assert (lhs <= rhs + 1e-6).all()
+    assert torch.allclose(layer.normalized_weight().abs().sum(1).max(), layer.bound(), atol=1e-6)
+
+
+def test_generator_starts_near_rest_and_outputs_symmetric_actuation_and_rigid_jaw():
+    torch.manual_seed(1)
+    cfg = NetworkConfig(n_expressions=6, width=32, depth=3, code_width=16)
+    gen = ConstraintGenerator(cfg, n_identities=3)
+    b = torch.rand(4, 6)
+    z = gen.code(b, gen.style_codes[torch.tensor([0, 1, 2, 0])])
+    m = gen.modulation_code(z)
+    assert m.abs().max() <= 1.0  # tanh
+    A = gen.actuation_field(torch.randn(50, 3) * 40, m)
+    assert A.shape == (4, 50, 3, 3)
+    assert torch.allclose(A, A.transpose(-1, -2))
+    assert (A - torch.eye(3)).abs().max() < 0.1
+    T = gen.jaw_transform(z)
+    R = T[:, :3, :3]
+    assert torch.allclose(R @ R.transpose(1, 2), torch.eye(3).expand(4, 3, 3), atol=1e-5)
+    assert torch.allclose(torch.linalg.det(R), torch.ones(4), atol=1e-5)
+    loss = A.sum() + T.sum() + gen.lipschitz_loss()
+    loss.backward()
+    assert gen.style_codes.grad.abs().sum() > 0 and gen.actuation.layers[0].weight.grad.abs().sum() > 0
+
+
+def test_yang2022_variant_has_no_tanh_and_lipschitz_switch_off_has_no_loss():
+    cfg = NetworkConfig(n_expressions=4, width=16, depth=2, code_width=8, siren_everywhere=True, lipschitz=False)
+    gen = ConstraintGenerator(cfg, n_identities=2)
+    with torch.no_grad():
+        for p in gen.modulation.parameters():
+            p.mul_(50.0)
+    m = gen.modulation_code(gen.code(torch.rand(3, 4), gen.style_codes[[0, 1, 0]]))
+    assert m.abs().max() > 1.0
+    assert float(gen.lipschitz_loss()) == 0.0
+
+
+def test_axis_angle_matches_matrix_exp():
+    w = torch.randn(20, 3, dtype=torch.float64)
+    K = torch.zeros(20, 3, 3, dtype=torch.float64)
+    K[:, 0, 1], K[:, 0, 2], K[:, 1, 2] = -w[:, 2], w[:, 1], -w[:, 0]
+    K = K - K.transpose(1, 2)
+    assert torch.allclose(axis_angle_to_matrix(w), torch.linalg.matrix_exp(K), atol=1e-12)
+    assert torch.allclose(axis_angle_to_matrix(torch.zeros(1, 3)), torch.eye(3)[None])

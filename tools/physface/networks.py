@@ -1,0 +1,208 @@
+"""The learned generator of physical constraints (paper section 4.3, Fig. 2 centre; method.md section 4).
+
+- expression MLP ``MLP_e(b)`` and style MLP ``MLP_s(s_id)``, concatenated to the activation code ``z``;
+- modulation code ``m = tanh(MLP_m(z))`` (no tanh in the Yang-2022 variant), split into one shift per hidden
+  layer of the actuation network;
+- implicit actuation network ``N_A(X; m)``: a SIREN first layer ``sin(omega_0 (W X + b) + m_0)`` (SIREN
+  initialization), GeLU layers ``gelu(W h + b + m_l)`` after it (SIREN in every layer for Yang 2022), and 6
+  outputs giving the symmetric actuation ``A = I + sym(a)``, order (xx, yy, zz, yz, xz, xy);
+- jaw network ``N_B(z)``: a rigid transform in the canonical jaw frame (axis-angle rotation + translation);
+- Lipschitz weight normalization (Liu et al. 2022, Eq. 6 of the paper) as a switch: per layer a trainable
+  ``c_i`` (initialized to the max abs row sum of the layer's weights), weights rescaled row-wise by
+  ``min(1, softplus(c_i) / rowsum|W_i|)``; the loss term is ``prod_i softplus(c_i)``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+
+import torch
+from torch import nn
+from torch.nn import functional as F_
+
+
+@dataclass(frozen=True)
+class NetworkConfig:
+    """Sizes and switches of the constraint generator (config key ``train_actuation.network``)."""
+
+    n_expressions: int = 20
+    """K, the blendweight dimension."""
+    style_dim: int = 16
+    """Size of each identity's learned style code."""
+    code_width: int = 64
+    """Width of the expression and style MLPs (each half of the activation code z)."""
+    width: int = 128
+    """Hidden width of the actuation network N_A."""
+    depth: int = 4
+    """Hidden layers of N_A (the first one SIREN)."""
+    omega0: float = 30.0
+    """SIREN frequency of the first layer (of every layer for the yang2022 variant)."""
+    lipschitz: bool = True
+    """Lipschitz weight normalization on every linear layer of the generator."""
+    siren_everywhere: bool = False
+    """Yang 2022: SIREN in every hidden layer and no tanh on the modulation code."""
+    input_scale_mm: float = 100.0
+    """Canonical coordinates are divided by this before N_A (so omega0 refers to a ~unit domain)."""
+
+    @classmethod
+    def from_dict(cls, d: dict | None) -> NetworkConfig:
+        d = dict(d or {})
+        names = {f.name for f in fields(cls)}
+        unknown = sorted(set(d) - names)
+        if unknown:
+            raise ValueError(f"unknown network setting(s) {unknown}; known: {sorted(names)}")
+        return cls(**d)
+
+
+class LipschitzLinear(nn.Module):
+    """A linear layer with optional Lipschitz weight normalization (Liu et al. 2022)."""
+
+    def __init__(self, n_in: int, n_out: int, lipschitz: bool):
+        super().__init__()
+        self.weight = nn.Parameter(torch.empty(n_out, n_in))
+        self.bias = nn.Parameter(torch.zeros(n_out))
+        nn.init.kaiming_uniform_(self.weight, a=math.sqrt(5))
+        bound = 1.0 / math.sqrt(n_in)
+        nn.init.uniform_(self.bias, -bound, bound)
+        self.lipschitz = lipschitz
+        if lipschitz:
+            self.c = nn.Parameter(torch.zeros(()))
+            self.reset_bound()
+
+    @torch.no_grad()
+    def reset_bound(self) -> None:
+        """c = softplus^-1(max abs row sum of W), so the normalization starts as the identity."""
+        if self.lipschitz:
+            s = self.weight.abs().sum(1).max().clamp_min(1e-6)
+            self.c.copy_(s + torch.log(-torch.expm1(-s)))
+
+    def bound(self) -> torch.Tensor:
+        return F_.softplus(self.c) if self.lipschitz else torch.ones((), device=self.weight.device)
+
+    def normalized_weight(self) -> torch.Tensor:
+        if not self.lipschitz:
+            return self.weight
+        rowsum = self.weight.abs().sum(1, keepdim=True).clamp_min(1e-12)
+        return self.weight * torch.clamp(self.bound() / rowsum, max=1.0)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return F_.linear(x, self.normalized_weight(), self.bias)
+
+
+def _mlp(sizes, lipschitz, final_act=False):
+    layers = []
+    for i, (a, b) in enumerate(zip(sizes[:-1], sizes[1:])):
+        layers.append(LipschitzLinear(a, b, lipschitz))
+        if i < len(sizes) - 2 or final_act:
+            layers.append(nn.GELU())
+    return nn.Sequential(*layers)
+
+
+class ActuationNetwork(nn.Module):
+    """N_A(X; m): canonical points X (..., 3) [mm] and shifts m (..., depth*width) -> a (..., 6)."""
+
+    def __init__(self, cfg: NetworkConfig, in_dim: int = 3):
+        super().__init__()
+        self.cfg = cfg
+        w, d = cfg.width, cfg.depth
+        self.layers = nn.ModuleList([LipschitzLinear(in_dim if i == 0 else w, w, cfg.lipschitz) for i in range(d)])
+        self.out = LipschitzLinear(w, 6, cfg.lipschitz)
+        with torch.no_grad():  # SIREN initialization (Sitzmann et al. 2020)
+            for i, layer in enumerate(self.layers):
+                if i == 0:
+                    layer.weight.uniform_(-1.0 / in_dim, 1.0 / in_dim)
+                elif cfg.siren_everywhere:
+                    bound = math.sqrt(6.0 / w) / cfg.omega0
+                    layer.weight.uniform_(-bound, bound)
+                layer.reset_bound()
+            self.out.weight.mul_(1e-2)  # start close to A = I
+            self.out.bias.zero_()
+            self.out.reset_bound()
+
+    def forward(self, X: torch.Tensor, m: torch.Tensor) -> torch.Tensor:
+        cfg = self.cfg
+        h = X / cfg.input_scale_mm
+        shifts = m.reshape(*m.shape[:-1], cfg.depth, cfg.width)
+        for i, layer in enumerate(self.layers):
+            pre = layer(h) + shifts[..., i, :]
+            h = torch.sin(cfg.omega0 * pre) if (i == 0 or cfg.siren_everywhere) else F_.gelu(pre)
+        return self.out(h)
+
+
+def sym_from6(a: torch.Tensor) -> torch.Tensor:
+    xx, yy, zz, yz, xz, xy = a.unbind(-1)
+    return torch.stack([xx, xy, xz, xy, yy, yz, xz, yz, zz], dim=-1).reshape(*a.shape[:-1], 3, 3)
+
+
+def axis_angle_to_matrix(w: torch.Tensor) -> torch.Tensor:
+    """Rodrigues: (...,3) -> (...,3,3), differentiable at 0."""
+    theta2 = (w * w).sum(-1, keepdim=True)
+    theta = torch.sqrt(theta2 + 1e-24)
+    K = torch.zeros(*w.shape[:-1], 3, 3, dtype=w.dtype, device=w.device)
+    K[..., 0, 1], K[..., 0, 2], K[..., 1, 2] = -w[..., 2], w[..., 1], -w[..., 0]
+    K = K - K.transpose(-1, -2)
+    small = theta2 < 1e-8
+    a = torch.where(small, 1.0 - theta2 / 6.0, torch.sin(theta) / theta)[..., None]
+    b = torch.where(small, 0.5 - theta2 / 24.0, (1.0 - torch.cos(theta)) / (theta2 + 1e-24))[..., None]
+    eye = torch.eye(3, dtype=w.dtype, device=w.device).expand(K.shape)
+    return eye + a * K + b * (K @ K)
+
+
+class ConstraintGenerator(nn.Module):
+    """Blendweights b (T,K) + identity index -> modulation m, actuation field and jaw transform."""
+
+    def __init__(self, cfg: NetworkConfig, n_identities: int):
+        super().__init__()
+        self.cfg = cfg
+        c, lip = cfg.code_width, cfg.lipschitz
+        self.style_codes = nn.Parameter(0.01 * torch.randn(n_identities, cfg.style_dim))
+        self.expression = _mlp([cfg.n_expressions, c, c], lip)
+        self.style = _mlp([cfg.style_dim, c, c], lip)
+        self.modulation = _mlp([2 * c, 2 * c, cfg.depth * cfg.width], lip)
+        self.actuation = ActuationNetwork(cfg)
+        self.jaw = _mlp([2 * c, c, 6], lip)
+        with torch.no_grad():
+            self.jaw[-1].weight.mul_(1e-2)
+            self.jaw[-1].bias.zero_()
+            self.jaw[-1].reset_bound()
+
+    def code(self, b: torch.Tensor, style: torch.Tensor) -> torch.Tensor:
+        """Activation code z (T, 2*code_width) from blendweights (T,K) and style codes (T,style_dim)."""
+        return torch.cat([self.expression(b), self.style(style)], dim=-1)
+
+    def modulation_code(self, z: torch.Tensor) -> torch.Tensor:
+        m = self.modulation(z)
+        return m if self.cfg.siren_everywhere else torch.tanh(m)
+
+    def actuation_field(self, X: torch.Tensor, m: torch.Tensor) -> torch.Tensor:
+        """Symmetric A (T,n,3,3) at canonical points X (n,3) or (T,n,3) for modulation codes m (T,M)."""
+        if X.dim() == 2:
+            X = X.expand(m.shape[0], -1, -1)
+        a = self.actuation(X, m[:, None, :].expand(-1, X.shape[1], -1))
+        return torch.eye(3, dtype=a.dtype, device=a.device) + sym_from6(a)
+
+    def jaw_transform(self, z: torch.Tensor) -> torch.Tensor:
+        """(T,4,4) rigid transform in the canonical jaw frame."""
+        out = self.jaw(z)
+        T = torch.zeros(*out.shape[:-1], 4, 4, dtype=out.dtype, device=out.device)
+        T[..., :3, :3] = axis_angle_to_matrix(out[..., :3])
+        T[..., :3, 3] = out[..., 3:]
+        T[..., 3, 3] = 1.0
+        return T
+
+    def lipschitz_loss(self) -> torch.Tensor:
+        """Eq. 6 per sub-network, summed: sum over {expression, style, modulation, actuation, jaw} of
+        prod_i softplus(c_i) over its normalized layers (each product bounds that network's Lipschitz
+        constant). 0 when the switch is off."""
+        total = torch.zeros((), device=self.style_codes.device)
+        for net in (self.expression, self.style, self.modulation, self.actuation, self.jaw):
+            bounds = [m.bound() for m in net.modules() if isinstance(m, LipschitzLinear) and m.lipschitz]
+            if bounds:
+                total = total + torch.stack(bounds).prod()
+        return total
+
+
+def jaw_to_identity(T_local: torch.Tensor, jaw_frame: torch.Tensor) -> torch.Tensor:
+    """A jaw transform expressed in a jaw frame (4x4, frame -> world) as a world transform: F T F^-1."""
+    return jaw_frame @ T_local @ torch.linalg.inv(jaw_frame)
