@@ -21,6 +21,8 @@ import torch
 from torch import nn
 from torch.nn import functional as F_
 
+from .layer import sym_from6
+
 
 @dataclass(frozen=True)
 class NetworkConfig:
@@ -128,11 +130,6 @@ class ActuationNetwork(nn.Module):
             pre = layer(h) + shifts[..., i, :]
             h = torch.sin(cfg.omega0 * pre) if (i == 0 or cfg.siren_everywhere) else F_.gelu(pre)
         return self.out(h)
-
-
-def sym_from6(a: torch.Tensor) -> torch.Tensor:
-    xx, yy, zz, yz, xz, xy = a.unbind(-1)
-    return torch.stack([xx, xy, xz, xy, yy, yz, xz, yz, zz], dim=-1).reshape(*a.shape[:-1], 3, 3)
 
 
 def axis_angle_to_matrix(w: torch.Tensor) -> torch.Tensor:
