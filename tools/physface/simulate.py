@@ -92,30 +92,49 @@ class SimulationResult:
         save_npz(path, arrays)
 
 
-def build_simulator(inputs: SimulationInputs, config: SimConfig, device="cpu"):
-    """The simulator plus a function giving the bone targets (t,B,3) of frames ``frames``."""
-    mesh, emb = inputs.hexmesh, inputs.embedding
-    blocks, rests, is_jaw = [], [], []
-    if emb is not None:
+@dataclass
+class BoneAttachment:
+    """Attached skull and mandible vertices: W (B,N) sparse, rest targets (B,3) [mm], jaw mask (B,) bool."""
+
+    W: sp.csr_matrix
+    rest: np.ndarray
+    jaw_mask: np.ndarray
+
+    @classmethod
+    def from_embedding(cls, mesh: HexMesh, emb: Embedding | None) -> BoneAttachment | None:
+        blocks, rests, is_jaw = [], [], []
         for name in ("skull", "mandible"):
-            if name in emb and emb[name].attached.any():
+            if emb is not None and name in emb and emb[name].attached.any():
                 W = emb[name].matrix(mesh.hexes, mesh.n_nodes, only_attached=True)
                 blocks.append(W)
-                rests.append(W @ mesh.nodes)
+                rests.append(W @ mesh.nodes)  # embedded rest positions: A = I, identity jaw -> rest exactly
                 is_jaw.append(np.full(W.shape[0], name == "mandible"))
-    attachment = sp.vstack(blocks).tocsr() if blocks else None
-    sim = ShapeTargetingSim(mesh, config, attachment=attachment, fixed_nodes=inputs.fixed, device=device)
-    if attachment is None:
+        if not blocks:
+            return None
+        return cls(W=sp.vstack(blocks).tocsr(), rest=np.concatenate(rests), jaw_mask=np.concatenate(is_jaw))
+
+    def targets(self, jaw: torch.Tensor | None, T: int | None = None) -> torch.Tensor:
+        """Bone targets (T,B,3): skull at rest, mandible moved by the jaw transforms (T,4,4) (torch, differentiable)."""
+        rest = torch.as_tensor(self.rest, dtype=torch.float64, device=None if jaw is None else jaw.device)
+        if jaw is None:
+            return rest.expand(T or 1, -1, -1).clone()
+        mask = torch.as_tensor(self.jaw_mask, device=jaw.device)
+        moved = torch.einsum("tij,bj->tbi", jaw[:, :3, :3], rest) + jaw[:, None, :3, 3]
+        return torch.where(mask[None, :, None], moved, rest.expand_as(moved))
+
+
+def build_simulator(inputs: SimulationInputs, config: SimConfig, device="cpu"):
+    """The simulator plus a function giving the bone targets (t,B,3) of frames ``frames``."""
+    mesh = inputs.hexmesh
+    bones = BoneAttachment.from_embedding(mesh, inputs.embedding)
+    sim = ShapeTargetingSim(mesh, config, attachment=None if bones is None else bones.W, fixed_nodes=inputs.fixed,
+                            device=device)  # fmt: skip
+    if bones is None:
         return sim, lambda frames: None
-    rest = np.concatenate(rests)
-    jaw_mask = np.concatenate(is_jaw)
 
     def targets(frames: np.ndarray) -> torch.Tensor:
-        p = np.repeat(rest[None], len(frames), axis=0)
-        if inputs.jaw is not None:
-            T = inputs.jaw[frames]
-            p[:, jaw_mask] = np.einsum("tij,bj->tbi", T[:, :3, :3], rest[jaw_mask]) + T[:, None, :3, 3]
-        return torch.as_tensor(p, device=sim.device)
+        jaw = None if inputs.jaw is None else torch.as_tensor(inputs.jaw[frames], dtype=torch.float64)
+        return bones.targets(jaw, len(frames)).to(sim.device)
 
     return sim, targets
 
