@@ -9,6 +9,10 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
 
 import numpy as np  # noqa: E402
+import torch  # noqa: E402
+
+# tests use tiny problems, where a second thread only costs synchronization (badly so on a loaded machine)
+torch.set_num_threads(1)
 
 
 def box_surface(extents, corner=(0.0, 0.0, 0.0)) -> tuple[np.ndarray, np.ndarray]:

@@ -1,0 +1,87 @@
+"""Actuation training: the loss falls on a tiny two-identity problem, and a resumed run equals an uninterrupted one."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from conftest import box_surface
+from physface.sim import ShapeTargetingSim, SimConfig
+from physface.simulate import BoneAttachment
+from physface.train import IdentityData, TrainConfig, Trainer
+from physface.voxelize import VoxelizeConfig, voxelize
+
+
+def _identity(name, size, T, seed):
+    face = box_surface(size)
+    skull = box_surface((size[0] - 2.0, size[1] - 2.0, 1.5), corner=(1.0, 1.0, 0.5))
+    mesh, emb, _ = voxelize(face, skull, None, VoxelizeConfig(spacing_mm=2.0))
+    bones = BoneAttachment.from_embedding(mesh, emb)
+    sim = ShapeTargetingSim(mesh, SimConfig(rtol=1e-8), attachment=bones.W)
+    rng = np.random.default_rng(seed)
+    b = rng.random((T, 2))
+    S1 = np.diag([0.15, -0.075, -0.075])  # contraction/elongation modes, volume preserving
+    S2 = np.array([[0, 0.1, 0], [0.1, 0, 0], [0, 0, 0]])
+    S = b[:, 0, None, None] * S1 + b[:, 1, None, None] * S2
+    A = torch.linalg.matrix_exp(torch.as_tensor(S))[:, None, None].expand(T, mesh.n_hexes, 8, 3, 3).contiguous()
+    x, _, _ = sim.forward(A, bones.targets(None, T))
+    W = emb["face"].matrix(mesh.hexes, mesh.n_nodes)
+    frames = np.stack([W @ xi for xi in x.numpy()])
+    jaws = np.broadcast_to(np.eye(4), (T, 4, 4)).copy()
+    return IdentityData(name=name, hexmesh=mesh, embedding=emb, faces=emb.faces["face"], jaw_frame=np.eye(4),
+                        frames_face=frames, frames_jaw=jaws, weights=b)  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def identities():
+    return [_identity("a", (8.0, 6.0, 6.0), 6, 0), _identity("b", (10.0, 6.0, 6.0), 6, 1)]
+
+
+def _config(**kw):
+    base = dict(steps=20, lr=3e-3, lr_final=3e-3, identities_per_step=2, frames_per_identity=3, w_act=1e-3,
+                network=dict(width=32, depth=2, code_width=16, style_dim=4, omega0=3.0),
+                simulate=dict(rtol=1e-7))  # fmt: skip
+    base.update(kw)
+    return TrainConfig.from_dict(base)
+
+
+def test_loss_falls(identities):
+    tr = Trainer(identities, _config())
+    first = [tr.train_step()["position"] for _ in range(3)]
+    for _ in range(14):
+        rec = tr.train_step()
+    last = [tr.train_step()["position"] for _ in range(3)]
+    assert np.mean(last) < 0.7 * np.mean(first), (first, last)
+    assert rec["pd_iterations"] > 0 and rec["seconds_backward"] > 0
+
+
+def test_resume_equals_uninterrupted(identities, tmp_path):
+    cfg = _config(steps=6)
+    a = Trainer(identities, cfg)
+    for _ in range(6):
+        a.train_step()
+    b = Trainer(identities, cfg)
+    for _ in range(3):
+        b.train_step()
+    torch.save(b.state(), tmp_path / "ckpt.pt")
+    c = Trainer(identities, cfg)
+    c.load_state(torch.load(tmp_path / "ckpt.pt", weights_only=True))
+    for _ in range(3):
+        c.train_step()
+    for (n, pa), pc in zip(a.model.state_dict().items(), c.model.state_dict().values()):
+        assert torch.allclose(pa, pc, atol=1e-5, rtol=1e-4), n
+
+
+@pytest.mark.parametrize("variant", ["N", "CS", "CSL", "CSW", "displacement"])
+def test_variants_train_a_few_steps(identities, variant):
+    tr = Trainer(identities, _config(variant=variant, steps=2))
+    rec = [tr.train_step() for _ in range(2)]
+    assert all(np.isfinite(r["position"]) for r in rec)
+    assert (rec[-1]["pd_iterations"] > 0) == (variant != "displacement")
+
+
+def test_single_identity_variants_refuse_several_identities(identities):
+    with pytest.raises(ValueError, match="one identity"):
+        Trainer(identities, _config(variant="single"))
+    tr = Trainer(identities[:1], _config(variant="yang2022", steps=1))
+    assert np.isfinite(tr.train_step()["position"])

@@ -1,0 +1,300 @@
+"""Multi-identity actuation training (paper sections 4.2-4.5, Eq. 3-7; method.md sections 4 and 5).
+
+Per step: a batch of frames from several identities. For each identity, its frames' blendweights and its style
+code give the activation code z (networks.ConstraintGenerator), the modulation code m, the canonical
+actuation field at the identity's Gauss points mapped to canonical space by its frozen mapping phi, warped back
+to material space (Eq. 3: ``A~ = R^T A(phi(x)) R``, R the rotation of grad phi), and the jaw transform; the
+differentiable simulator (physface.layer) gives the equilibrium, warm-started from that frame's last solution,
+and the loss compares the embedded face with the capture (Eq. 4: positions + normals), plus the actuation
+regularizer (Eq. 5), the Lipschitz term (Eq. 6) and a supervision of the jaw by the tracked mandible.
+
+Variants (Table 1) are switches of one configuration, never copies of this code: ``N`` (query in material
+space), ``CS`` (canonical, no warp), ``CSL``, ``CSW``, ``CSWL`` (the full model), ``displacement`` (no physics:
+the network gives face displacements), ``single`` (CSWL on one identity) and ``yang2022`` (single identity,
+SIREN in every layer, no tanh, no Lipschitz).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import asdict, dataclass, field, fields, replace
+
+import numpy as np
+import scipy.sparse as sp
+import torch
+
+from .layer import LayerStats, simulate
+from .networks import ConstraintGenerator, NetworkConfig, jaw_to_identity
+from .polar import polar_rotation
+from .sim import ShapeTargetingSim, SimConfig
+from .simulate import BoneAttachment
+
+log = logging.getLogger("physface.train")
+
+#: variant -> (canonical space, warp, Lipschitz, physics, SIREN everywhere, single identity)
+VARIANTS = {
+    "N": dict(canonical=False, warp=False, lipschitz=False, physics=True, siren=False, single=False),
+    "CS": dict(canonical=True, warp=False, lipschitz=False, physics=True, siren=False, single=False),
+    "CSL": dict(canonical=True, warp=False, lipschitz=True, physics=True, siren=False, single=False),
+    "CSW": dict(canonical=True, warp=True, lipschitz=False, physics=True, siren=False, single=False),
+    "CSWL": dict(canonical=True, warp=True, lipschitz=True, physics=True, siren=False, single=False),
+    "displacement": dict(canonical=True, warp=True, lipschitz=True, physics=False, siren=False, single=False),
+    "single": dict(canonical=True, warp=True, lipschitz=True, physics=True, siren=False, single=True),
+    "yang2022": dict(canonical=True, warp=True, lipschitz=False, physics=True, siren=True, single=True),
+}
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Settings of ``physface train-actuation`` (config key ``train_actuation``)."""
+
+    variant: str = "CSWL"
+    """One of N, CS, CSL, CSW, CSWL, displacement, single, yang2022."""
+    steps: int = 1000
+    """Optimizer steps."""
+    lr: float = 1e-3
+    """Adam learning rate at the start (cosine decay to lr_final)."""
+    lr_final: float = 1e-4
+    """Learning rate at the last step."""
+    identities_per_step: int = 2
+    """Identities in one step's batch."""
+    frames_per_identity: int = 4
+    """Frames per identity in one step's batch."""
+    w_normal: float = 1.0
+    """Weight of the normal term of Eq. 4 (positions have weight 1)."""
+    w_act: float = 0.01
+    """lambda_act of Eq. 7 (actuation regularizer, Eq. 5)."""
+    w_lip: float = 1e-6
+    """lambda_lip of Eq. 7 (Lipschitz term, Eq. 6; only with Lipschitz variants)."""
+    w_jaw: float = 1.0
+    """Weight of the jaw supervision: || N_B jaw transform - tracked mandible transform ||_F (mm)."""
+    act_samples: int = 2048
+    """N_a: Gauss points sampled per frame for the actuation regularizer."""
+    displacement_scale_mm: float = 10.0
+    """displacement variant: network output times this is the face displacement [mm]."""
+    checkpoint_every: int = 50
+    """Steps between checkpoints (a killed run resumes from the last one)."""
+    log_every: int = 10
+    """Steps between loss lines in the log."""
+    seed: int = 0
+    """Seed of initialization and frame sampling."""
+    network: dict = field(default_factory=dict)
+    """NetworkConfig fields (sizes, omega0, ...); n_expressions, lipschitz and siren_everywhere are set here."""
+    simulate: dict = field(default_factory=dict)
+    """SimConfig fields for the training simulations."""
+
+    @classmethod
+    def from_dict(cls, d: dict | None) -> TrainConfig:
+        d = dict(d or {})
+        names = {f.name for f in fields(cls)}
+        unknown = sorted(set(d) - names)
+        if unknown:
+            raise ValueError(f"unknown train_actuation setting(s) {unknown}; known: {sorted(names)}")
+        cfg = cls(**d)
+        if cfg.variant not in VARIANTS:
+            raise ValueError(f"unknown variant {cfg.variant!r}; expected one of {sorted(VARIANTS)}")
+        if cfg.steps < 0 or cfg.identities_per_step < 1 or cfg.frames_per_identity < 1:
+            raise ValueError("steps >= 0, identities_per_step >= 1 and frames_per_identity >= 1 are required")
+        NetworkConfig.from_dict(cfg.network)
+        SimConfig.from_dict(cfg.simulate)
+        return cfg
+
+    @property
+    def switches(self) -> dict:
+        return VARIANTS[self.variant]
+
+
+@dataclass
+class IdentityData:
+    """One identity's frozen inputs (all arrays in mm, float64)."""
+
+    name: str
+    hexmesh: object  # HexMesh
+    embedding: object  # Embedding
+    faces: np.ndarray  # (F,3) face triangles
+    jaw_frame: np.ndarray  # (4,4)
+    frames_face: np.ndarray  # (T,V,3) captured faces
+    frames_jaw: np.ndarray  # (T,4,4) tracked mandible transforms
+    weights: np.ndarray  # (T,K) blendweights
+    mapping: object | None = None  # phi: torch module material -> canonical (None: identity)
+
+
+def face_normals(V: torch.Tensor, F: torch.Tensor) -> torch.Tensor:
+    """Area-weighted unit vertex normals of (T,V,3) vertices and (F,3) triangles -> (T,V,3)."""
+    a, b, c = V[:, F[:, 0]], V[:, F[:, 1]], V[:, F[:, 2]]
+    fn = torch.cross(b - a, c - a, dim=-1)
+    n = torch.zeros_like(V)
+    for k in range(3):
+        n = n.index_add(1, F[:, k], fn)
+    return n / n.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+
+
+class _Prepared:
+    """Per-identity tensors and the simulator (built once)."""
+
+    def __init__(self, data: IdentityData, cfg: TrainConfig, device):
+        sw = cfg.switches
+        mesh, emb = data.hexmesh, data.embedding
+        self.data = data
+        self.bones = BoneAttachment.from_embedding(mesh, emb)
+        self.sim = None
+        if sw["physics"]:
+            W = None if self.bones is None else self.bones.W
+            self.sim = ShapeTargetingSim(mesh, SimConfig.from_dict(cfg.simulate), attachment=W, device=device)
+        Wf = emb["face"].matrix(mesh.hexes, mesh.n_nodes).tocoo()
+        self.W_face = torch.sparse_coo_tensor(np.vstack([Wf.row, Wf.col]), Wf.data, Wf.shape, device=device).coalesce()
+        self.faces = torch.as_tensor(data.faces, device=device)
+        self.neutral = torch.as_tensor(sp.csr_matrix(Wf) @ mesh.nodes, device=device)
+        self.target = torch.as_tensor(data.frames_face, device=device)
+        self.target_normals = face_normals(self.target, self.faces)
+        self.jaw_target = torch.as_tensor(data.frames_jaw, device=device)
+        self.weights = torch.as_tensor(data.weights, dtype=torch.float32, device=device)
+        self.jaw_frame = torch.as_tensor(data.jaw_frame, dtype=torch.float32, device=device)
+        # query points: Gauss points (physics) or face vertices (displacement), in canonical or material space
+        pts = mesh.gauss_points().reshape(-1, 3) if sw["physics"] else self.neutral.cpu().numpy()
+        X = torch.as_tensor(pts, dtype=torch.float32, device=device)
+        self.R = None
+        if sw["canonical"] and data.mapping is not None:
+            phi = data.mapping.to(device)
+            with torch.no_grad():
+                Xc = phi(X)
+            if sw["warp"]:
+                from .mapping import mapping_jacobian
+
+                J = mapping_jacobian(phi, X).detach().double()  # (n,3,3)
+                R, _ = polar_rotation(J.permute(1, 2, 0).contiguous())
+                self.R = R.permute(2, 0, 1).to(torch.float32)
+            X = Xc
+        self.X = X
+        T = len(data.frames_face)
+        self.cache = None if self.sim is None else self.sim.rest.expand(T, -1, -1).clone()
+
+
+class Trainer:
+    """Trains one ConstraintGenerator on several identities; state is checkpointable and resumable."""
+
+    def __init__(self, identities: list[IdentityData], cfg: TrainConfig, device="cpu"):
+        sw = cfg.switches
+        if sw["single"] and len(identities) != 1:
+            raise ValueError(f"variant {cfg.variant} trains on one identity, got {len(identities)}")
+        K = identities[0].weights.shape[1]
+        for d in identities:
+            if d.weights.shape[1] != K:
+                raise ValueError(f"identity {d.name}: {d.weights.shape[1]} blendweights, expected {K}")
+        self.cfg, self.device = cfg, torch.device(device)
+        net = NetworkConfig.from_dict({**cfg.network, "n_expressions": K, "lipschitz": sw["lipschitz"],
+                                       "siren_everywhere": sw["siren"]})  # fmt: skip
+        self.net_config = net
+        torch.manual_seed(cfg.seed)
+        self.model = ConstraintGenerator(net, len(identities)).to(self.device)
+        self.optimizer = torch.optim.Adam(self.model.parameters(), lr=cfg.lr)
+        self.rng = torch.Generator().manual_seed(cfg.seed)
+        self.ids = [_Prepared(d, cfg, self.device) for d in identities]
+        self.step = 0
+        self.history: list[dict] = []
+
+    # ------------------------------------------------------------------ one identity's frames
+    def predict(self, k: int, frames: torch.Tensor, weights: torch.Tensor | None = None, style=None,
+                warm: bool = True, stats: LayerStats | None = None):  # fmt: skip
+        """Face (T,V,3) [mm], canonical actuations (T,n,3,3) or None, world jaw (T,4,4) for identity k.
+
+        ``weights`` (T,K) and ``style`` (T,style_dim) override the identity's own blendweights and style code
+        (retargeting, style transfer); ``frames`` index its warm-start cache.
+        """
+        p = self.ids[k]
+        b = p.weights[frames] if weights is None else weights.to(torch.float32)
+        s = self.model.style_codes[k].expand(len(b), -1) if style is None else style
+        z = self.model.code(b, s)
+        m = self.model.modulation_code(z)
+        jaw = jaw_to_identity(self.model.jaw_transform(z), p.jaw_frame)
+        if p.sim is None:  # displacement variant
+            d = self.model.actuation(p.X.expand(len(b), -1, -1), m[:, None].expand(-1, p.X.shape[0], -1))[..., :3]
+            d = d * self.cfg.displacement_scale_mm
+            if p.R is not None:
+                d = torch.einsum("nji,tnj->tni", p.R, d)
+            return p.neutral[None] + d.double(), None, jaw
+        Ac = self.model.actuation_field(p.X, m)  # (T,n,3,3) canonical
+        A = Ac if p.R is None else p.R.transpose(1, 2)[None] @ Ac @ p.R[None]
+        H = p.sim.H
+        A = A.reshape(len(b), H, 8, 3, 3).double()
+        targets = None if p.bones is None else p.bones.targets(jaw.double())
+        x0 = p.cache[frames] if warm else None
+        x = simulate(p.sim, A, targets, x0=x0, stats=stats)
+        if warm:
+            p.cache[frames] = x.detach()
+        face = torch.stack([torch.sparse.mm(p.W_face, x[t]) for t in range(len(b))])
+        return face, Ac, jaw
+
+    def losses(self, k: int, frames: torch.Tensor, stats: LayerStats | None = None) -> dict:
+        p, cfg = self.ids[k], self.cfg
+        face, Ac, jaw = self.predict(k, frames, stats=stats)
+        tgt = p.target[frames]
+        out = {"position": (face - tgt).norm(dim=-1).mean()}
+        n = face_normals(face, p.faces)
+        out["normal"] = (1.0 - (n * p.target_normals[frames]).sum(-1)).mean()
+        if Ac is not None:
+            idx = torch.randint(0, Ac.shape[1], (min(cfg.act_samples, Ac.shape[1]),), generator=self.rng)
+            out["actuation"] = (Ac[:, idx] - torch.eye(3, device=Ac.device)).flatten(2).norm(dim=-1).mean()
+        else:
+            out["actuation"] = torch.zeros((), device=face.device)
+        out["jaw"] = (jaw.double() - p.jaw_target[frames]).flatten(1).norm(dim=-1).mean()
+        return out
+
+    def train_step(self) -> dict:
+        cfg = self.cfg
+        t0 = time.perf_counter()
+        lr = float(cfg.lr_final + 0.5 * (cfg.lr - cfg.lr_final) * (1 + np.cos(np.pi * self.step / max(cfg.steps, 1))))
+        for g in self.optimizer.param_groups:
+            g["lr"] = lr
+        n_id = min(cfg.identities_per_step, len(self.ids))
+        chosen = torch.randperm(len(self.ids), generator=self.rng)[:n_id].tolist()
+        self.optimizer.zero_grad()
+        record = {"step": self.step, "lr": lr, "identities": [self.ids[k].data.name for k in chosen]}
+        terms = {"position": 0.0, "normal": 0.0, "actuation": 0.0, "jaw": 0.0}
+        pd_its, t_fwd, t_bwd = [], 0.0, 0.0
+        for k in chosen:
+            T = len(self.ids[k].data.frames_face)
+            frames = torch.randint(0, T, (min(cfg.frames_per_identity, T),), generator=self.rng)
+            stats = LayerStats()
+            t1 = time.perf_counter()
+            L = self.losses(k, frames, stats)
+            t_fwd += time.perf_counter() - t1
+            total = (
+                L["position"] + cfg.w_normal * L["normal"] + cfg.w_act * L["actuation"] + cfg.w_jaw * L["jaw"]
+            ) / n_id
+            t1 = time.perf_counter()
+            total.backward()
+            t_bwd += time.perf_counter() - t1
+            for key in terms:
+                terms[key] += float(L[key].detach()) / n_id
+            if stats.forward is not None:
+                pd_its.extend(stats.forward.iterations.tolist())
+        lip = self.model.lipschitz_loss()
+        if self.cfg.switches["lipschitz"]:
+            (cfg.w_lip * lip).backward()
+        self.optimizer.step()
+        self.step += 1
+        record.update(terms, lipschitz=float(lip), pd_iterations=float(np.mean(pd_its)) if pd_its else 0.0,
+                      seconds_forward=t_fwd, seconds_backward=t_bwd, seconds=time.perf_counter() - t0)  # fmt: skip
+        self.history.append(record)
+        return record
+
+    # ------------------------------------------------------------------ checkpoints
+    def state(self) -> dict:
+        return {"step": self.step, "model": self.model.state_dict(), "optimizer": self.optimizer.state_dict(),
+                "rng": self.rng.get_state(), "torch_rng": torch.get_rng_state(),
+                "caches": [p.cache for p in self.ids], "history_len": len(self.history)}  # fmt: skip
+
+    def load_state(self, st: dict) -> None:
+        self.step = int(st["step"])
+        self.model.load_state_dict(st["model"])
+        self.optimizer.load_state_dict(st["optimizer"])
+        self.rng.set_state(st["rng"])
+        torch.set_rng_state(st["torch_rng"])
+        for p, c in zip(self.ids, st["caches"]):
+            p.cache = c
+
+    def meta(self) -> dict:
+        return {"variant": self.cfg.variant, "identities": [p.data.name for p in self.ids],
+                "network": asdict(self.net_config), "config": asdict(replace(self.cfg)), "step": self.step}  # fmt: skip
