@@ -298,3 +298,74 @@ class Trainer:
     def meta(self) -> dict:
         return {"variant": self.cfg.variant, "identities": [p.data.name for p in self.ids],
                 "network": asdict(self.net_config), "config": asdict(replace(self.cfg)), "step": self.step}  # fmt: skip
+
+
+def load_identity(name, hexmesh, embedding, capture, meta, weights, mapping, mapping_meta) -> IdentityData:
+    """An identity's training inputs from its stage outputs (paths), checked for consistency."""
+    from .embedding import Embedding
+    from .io import InputError, load_npz
+    from .lattice import HexMesh
+    from .mapping import load_mapping
+
+    mesh = HexMesh.from_npz(hexmesh)
+    emb = Embedding.from_npz(embedding, n_hexes=mesh.n_hexes)
+    if "face" not in emb or "face" not in emb.faces:
+        raise InputError(embedding, "holds no embedded face with its triangles (face_hex, face_faces)")
+    cap = load_npz(capture, required=("face", "mandible"))
+    w = load_npz(weights, required=("train_weights",))["train_weights"]
+    m = load_npz(meta, required=("jaw_frame",))
+    V = len(emb["face"].hex)
+    if cap["face"].ndim != 3 or cap["face"].shape[1:] != (V, 3):
+        raise InputError(capture, f"face must be (T,{V},3) to match the embedding, got {cap['face'].shape}")
+    if len(w) != len(cap["face"]):
+        raise InputError(weights, f"train_weights has {len(w)} frames, the capture {len(cap['face'])}")
+    return IdentityData(name=name, hexmesh=mesh, embedding=emb, faces=emb.faces["face"], jaw_frame=m["jaw_frame"],
+                        frames_face=cap["face"], frames_jaw=cap["mandible"], weights=w,
+                        mapping=load_mapping(mapping, mapping_meta))  # fmt: skip
+
+
+def run_training(data: list[IdentityData], cfg: TrainConfig, device, out_model, out_meta, out_log, checkpoint,
+                 resume: bool = True, progress: bool = False) -> Trainer:  # fmt: skip
+    """Train to ``cfg.steps`` with checkpoints; resume from ``checkpoint`` when it exists and ``resume``."""
+    import json
+    from pathlib import Path
+
+    from tqdm.auto import tqdm
+
+    from .io import atomic_path
+
+    trainer = Trainer(data, cfg, device=device)
+    ckpt = Path(checkpoint)
+    if resume and ckpt.is_file():
+        st = torch.load(ckpt, map_location=trainer.device, weights_only=True)
+        trainer.load_state(st)
+        log_path = Path(out_log).with_suffix(".partial.json")
+        if log_path.is_file():
+            trainer.history = json.loads(log_path.read_text())[: st["history_len"]]
+        log.info("resumed from %s at step %d", ckpt, trainer.step)
+
+    def save_checkpoint():
+        with atomic_path(ckpt, suffix=".pt") as tmp:
+            torch.save(trainer.state(), tmp)
+        with atomic_path(Path(out_log).with_suffix(".partial.json")) as tmp:
+            tmp.write_text(json.dumps(trainer.history))
+
+    bar = tqdm(total=cfg.steps, initial=trainer.step, desc="train", unit="step", disable=not progress)
+    while trainer.step < cfg.steps:
+        rec = trainer.train_step()
+        bar.update(1)
+        if trainer.step % cfg.log_every == 0 or trainer.step == cfg.steps:
+            log.info("step %d: position %.4f mm, normal %.4g, actuation %.4g, jaw %.4g, lipschitz %.4g, "
+                     "PD its %.1f, %.2f s (forward %.2f, backward %.2f)", trainer.step, rec["position"],
+                     rec["normal"], rec["actuation"], rec["jaw"], rec["lipschitz"], rec["pd_iterations"],
+                     rec["seconds"], rec["seconds_forward"], rec["seconds_backward"])  # fmt: skip
+        if trainer.step % cfg.checkpoint_every == 0:
+            save_checkpoint()
+    bar.close()
+    with atomic_path(out_model, suffix=".pt") as tmp:
+        torch.save(trainer.model.state_dict(), tmp)
+    with atomic_path(out_meta, suffix=".json") as tmp:
+        tmp.write_text(json.dumps(trainer.meta(), indent=2))
+    with atomic_path(out_log, suffix=".json") as tmp:
+        tmp.write_text(json.dumps(trainer.history, indent=1))
+    return trainer

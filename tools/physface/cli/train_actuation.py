@@ -1,0 +1,86 @@
+"""``physface train-actuation``: the multi-identity actuation model (one cross-identity stage)."""
+
+from __future__ import annotations
+
+import json
+import logging
+
+import click
+
+from .options import common_options
+
+log = logging.getLogger("physface.train")
+
+PER_IDENTITY = ("hexmesh", "embedding", "capture", "meta", "weights", "mapping", "mapping_meta")
+
+
+@click.command("train-actuation")
+@click.option("--identity", "identities", multiple=True, required=True, help="Identity name (repeat per identity).")
+@click.option(
+    "--hexmesh", multiple=True, required=True, type=click.Path(dir_okay=False), help="hexmesh.npz per identity."
+)
+@click.option(
+    "--embedding", multiple=True, required=True, type=click.Path(dir_okay=False), help="embedding.npz per identity."
+)
+@click.option(
+    "--capture", multiple=True, required=True, type=click.Path(dir_okay=False), help="capture/train.npz per identity."
+)
+@click.option(
+    "--meta", multiple=True, required=True, type=click.Path(dir_okay=False), help="capture/meta.npz per identity."
+)
+@click.option(
+    "--weights",
+    multiple=True,
+    required=True,
+    type=click.Path(dir_okay=False),
+    help="project_blendshapes/weights.npz per identity.",
+)
+@click.option(
+    "--mapping", multiple=True, required=True, type=click.Path(dir_okay=False), help="mapping.pt per identity."
+)
+@click.option(
+    "--mapping-meta", multiple=True, required=True, type=click.Path(dir_okay=False), help="mapping.json per identity."
+)
+@click.option("--config", "config_json", default=None, help="train_actuation settings (TrainConfig fields) as JSON.")
+@click.option("--out-model", required=True, type=click.Path(dir_okay=False), help="Output model.pt (state_dict).")
+@click.option("--out-meta", required=True, type=click.Path(dir_okay=False), help="Output model.json sidecar.")
+@click.option("--out-log", required=True, type=click.Path(dir_okay=False), help="Output train_log.json (per step).")
+@click.option("--checkpoint", required=True, type=click.Path(dir_okay=False), help="Checkpoint file (resumed from).")
+@click.option("--resume/--no-resume", default=True, show_default=True, help="Continue from --checkpoint if present.")
+@click.option("--threads", type=int, default=2, show_default=True, help="Torch CPU threads.")
+@common_options
+def command(identities, hexmesh, embedding, capture, meta, weights, mapping, mapping_meta, config_json, out_model,
+            out_meta, out_log, checkpoint, resume, threads, device, seed, progress):  # fmt: skip
+    """Train the expression/style actuation model on several identities at once.
+
+    --seed sets the seed of initialization and frame sampling (it overrides a seed in --config).
+
+    Per-identity options are repeated once per --identity, in the same order. Checkpoints are written every
+    checkpoint_every steps; a killed run started again with the same arguments resumes from the last one and
+    ends as the uninterrupted run would.
+
+    Example:
+
+    \b
+        physface train-actuation --identity id0 --hexmesh results/id0/voxelize/hexmesh.npz ... \\
+            --identity id1 --hexmesh results/id1/voxelize/hexmesh.npz ... \\
+            --out-model results/all/train_actuation/CSWL/model.pt --out-meta .../model.json \\
+            --out-log .../train_log.json --checkpoint .../checkpoint.pt
+    """
+    import torch
+
+    from ..train import TrainConfig, load_identity, run_training
+
+    torch.set_num_threads(threads)
+    lists = dict(zip(PER_IDENTITY, (hexmesh, embedding, capture, meta, weights, mapping, mapping_meta)))
+    for key, vals in lists.items():
+        if len(vals) != len(identities):
+            raise click.BadParameter(f"given {len(vals)} times for {len(identities)} identities",
+                                     param_hint="--" + key.replace("_", "-"))  # fmt: skip
+    try:
+        cfg = TrainConfig.from_dict({**(json.loads(config_json) if config_json else {}), "seed": seed})
+    except (json.JSONDecodeError, ValueError, TypeError) as exc:
+        raise click.BadParameter(str(exc), param_hint="--config") from exc
+    data = [load_identity(name, **{k: v[i] for k, v in lists.items()}) for i, name in enumerate(identities)]
+    run_training(data, cfg, device=device, out_model=out_model, out_meta=out_meta, out_log=out_log,
+                 checkpoint=checkpoint, resume=resume, progress=progress)  # fmt: skip
