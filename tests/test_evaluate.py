@@ -1,0 +1,41 @@
+"""Evaluation: reconstruction reproduces the training-time prediction, style scores behave on known clusters."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from physface.evaluate import disentanglement, load_model, modulation_codes, reconstruct, tsne, vertex_errors
+from physface.train import Trainer
+from test_train import _config, _identity
+
+
+def test_saved_model_reconstructs_like_the_trainer(tmp_path):
+    import json
+
+    ids = [_identity("a", (8.0, 6.0, 6.0), 5, 0), _identity("b", (10.0, 6.0, 6.0), 5, 1)]
+    tr = Trainer(ids, _config(steps=3))
+    for _ in range(3):
+        tr.train_step()
+    torch.save(tr.model.state_dict(), tmp_path / "m.pt")
+    (tmp_path / "m.json").write_text(json.dumps(tr.meta()))
+    ev = load_model(tmp_path / "m.pt", tmp_path / "m.json", ids)
+    faces = reconstruct(ev, 1, ids[1].weights)
+    with torch.no_grad():
+        ref, _, _ = tr.predict(1, torch.arange(5), warm=False)
+    assert np.abs(faces - ref.numpy()).max() < 1e-4
+    err = vertex_errors(faces, ids[1].frames_face)
+    assert err.shape == (5,) and np.isfinite(err).all()
+    codes, labels = modulation_codes(ev, np.concatenate([d.weights for d in ids]))
+    assert codes.shape[0] == 2 * 10 and set(labels) == {0, 1}
+
+
+def test_disentanglement_scores_separated_and_mixed_clusters():
+    rng = np.random.default_rng(0)
+    labels = np.repeat(np.arange(3), 40)
+    separated = rng.normal(size=(120, 8)) * 0.1 + 3.0 * np.eye(8)[labels]
+    mixed = rng.normal(size=(120, 8))
+    good, bad = disentanglement(separated, labels), disentanglement(mixed, labels)
+    assert good["knn_accuracy"] > 0.95 and good["silhouette"] > 0.8
+    assert bad["knn_accuracy"] < 0.6 and abs(bad["silhouette"]) < 0.1
+    emb = tsne(separated)
+    assert emb.shape == (120, 2)
