@@ -95,3 +95,98 @@ def tsne(codes: np.ndarray, seed: int = 0) -> np.ndarray:
 
     perplexity = float(min(30.0, max(2.0, (len(codes) - 1) / 3.0)))
     return np.asarray(TSNE(n_components=2, perplexity=perplexity, n_jobs=1, random_state=seed).fit(codes))
+
+
+def test_identity(train_data: IdentityData, test_capture: dict, test_weights: np.ndarray) -> IdentityData:
+    """The same identity with its test frames in place of the training frames."""
+    return replace(train_data, frames_face=test_capture["face"], frames_jaw=test_capture["mandible"],
+                   weights=test_weights)  # fmt: skip
+
+
+def run_evaluation(models: list[tuple[str, str, str]], identities: dict[str, tuple[IdentityData, dict, dict]],
+                   out_dir, device="cpu", seed: int = 0, progress: bool = False) -> dict:  # fmt: skip
+    """Table 1, per-frame errors, T-SNE and style scores.
+
+    models : (name, model.pt, model.json) per trained model; identities : name -> (training IdentityData,
+    test capture dict, weights dict of project_blendshapes). Writes into ``out_dir``: table1.csv, table1.md,
+    errors.npz, scatter.png, tsne.png, disentanglement.json.
+    """
+    import json
+    from pathlib import Path
+
+    from tqdm.auto import tqdm
+
+    from .io import atomic_path, save_npz
+
+    out_dir = Path(out_dir)
+    rows, per_frame = [], {}
+    rig_frames = np.concatenate([w["test_residual_mm"] for _, _, w in identities.values()])
+    rows.append(("Linear Blendshape Rig", float(rig_frames.mean())))
+    per_frame["rig"] = rig_frames
+    scores, embeddings = {}, {}
+    for name, model_path, meta_path in tqdm(models, desc="evaluate", disable=not progress):
+        meta = json.loads(Path(meta_path).read_text())
+        trained_on = meta["identities"]
+        test_data = [test_identity(identities[n][0], identities[n][1], identities[n][2]["test_weights"])
+                     for n in trained_on]  # fmt: skip
+        ev = load_model(model_path, meta_path, test_data, device=device)
+        errs = []
+        for k, d in enumerate(test_data):
+            pred = reconstruct(ev, k, d.weights)
+            errs.append(vertex_errors(pred, d.frames_face))
+        e = np.concatenate(errs)
+        per_frame[name] = e
+        rows.append((name, float(e.mean())))
+        log.info("%s: %.4f mm over %d test frames", name, e.mean(), len(e))
+        if len(trained_on) > 1:
+            train_w = np.concatenate([identities[n][2]["train_weights"] for n in trained_on])
+            codes, labels = modulation_codes(ev, train_w)
+            scores[name] = disentanglement(codes, labels, seed=seed)
+            embeddings[name] = (tsne(codes, seed=seed), labels)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    with atomic_path(out_dir / "table1.csv") as tmp:
+        tmp.write_text("method,vertex_error_mm\n" + "".join(f"{n},{v:.6f}\n" for n, v in rows))
+    with atomic_path(out_dir / "table1.md") as tmp:
+        tmp.write_text(
+            "| Methods | Vertex Error (mm) |\n|---|---|\n" + "".join(f"| {n} | {v:.4f} |\n" for n, v in rows)
+        )
+    save_npz(out_dir / "errors.npz", {f"frames_{k}": v for k, v in per_frame.items()})
+    with atomic_path(out_dir / "disentanglement.json") as tmp:
+        tmp.write_text(json.dumps(scores, indent=2))
+    _plots(per_frame, embeddings, out_dir)
+    return {"table": rows, "disentanglement": scores}
+
+
+def _plots(per_frame: dict, embeddings: dict, out_dir) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from .io import atomic_path
+
+    singles = sorted(k for k in per_frame if k.startswith("single"))
+    fig, ax = plt.subplots(figsize=(4, 4))
+    if "CSWL" in per_frame and singles:
+        s = np.concatenate([per_frame[k] for k in singles])
+        m = per_frame["CSWL"][: len(s)]
+        ax.scatter(m, s, s=6)
+        lim = float(max(s.max(), m.max()) * 1.05)
+        ax.plot([0, lim], [0, lim], "k:")
+    ax.set_xlabel("multi-identity (CSWL) error [mm]")
+    ax.set_ylabel("single-identity error [mm]")
+    fig.tight_layout()
+    with atomic_path(out_dir / "scatter.png") as tmp:
+        fig.savefig(tmp, dpi=120, format="png")
+    plt.close(fig)
+    n = max(1, len(embeddings))
+    fig, axes = plt.subplots(1, n, figsize=(4 * n, 4), squeeze=False)
+    for ax, (name, (emb, labels)) in zip(axes[0], embeddings.items()):
+        ax.scatter(emb[:, 0], emb[:, 1], c=labels, s=3, cmap="tab10")
+        ax.set_title(f"modulation codes, {name}")
+        ax.set_xticks([])
+        ax.set_yticks([])
+    fig.tight_layout()
+    with atomic_path(out_dir / "tsne.png") as tmp:
+        fig.savefig(tmp, dpi=120, format="png")
+    plt.close(fig)

@@ -1,0 +1,61 @@
+"""``physface evaluate``: Table 1, the single- vs multi-identity scatter, T-SNE and style scores."""
+
+from __future__ import annotations
+
+import click
+
+from .options import common_options
+
+PER_IDENTITY = ("hexmesh", "embedding", "capture", "test", "meta", "weights", "mapping", "mapping_meta")
+
+
+@click.command("evaluate")
+@click.option("--identity", "identities", multiple=True, required=True, help="Training identity (repeat).")
+@click.option("--hexmesh", multiple=True, required=True, help="hexmesh.npz per identity.")
+@click.option("--embedding", multiple=True, required=True, help="embedding.npz per identity.")
+@click.option("--capture", multiple=True, required=True, help="capture/train.npz per identity.")
+@click.option("--test", multiple=True, required=True, help="capture/test.npz per identity.")
+@click.option("--meta", multiple=True, required=True, help="capture/meta.npz per identity.")
+@click.option("--weights", multiple=True, required=True, help="project_blendshapes/weights.npz per identity.")
+@click.option("--mapping", multiple=True, required=True, help="mapping.pt per identity.")
+@click.option("--mapping-meta", multiple=True, required=True, help="mapping.json per identity.")
+@click.option("--model", "models", multiple=True, required=True, help="NAME=model.pt (repeat per trained model).")
+@click.option("--model-meta", "model_metas", multiple=True, required=True, help="model.json, same order as --model.")
+@click.option("--out-dir", required=True, type=click.Path(file_okay=False), help="Output folder.")
+@common_options
+def command(identities, hexmesh, embedding, capture, test, meta, weights, mapping, mapping_meta, models, model_metas,
+            out_dir, device, seed, progress):  # fmt: skip
+    """Evaluate every trained model on the held-out test sequences of the training identities.
+
+    Writes table1.csv / table1.md (mean per-vertex error in mm, with the linear blendshape rig), errors.npz
+    (per-frame errors), scatter.png (single vs multi identity), tsne.png and disentanglement.json.
+
+    Example:
+
+    \b
+        physface evaluate --identity id0 --hexmesh ... --model CSWL=results/all/train_actuation/CSWL/model.pt \\
+            --model-meta results/all/train_actuation/CSWL/model.json --out-dir results/all/evaluate
+    """
+    from ..evaluate import run_evaluation
+    from ..io import load_npz
+    from ..train import load_identity
+
+    lists = dict(zip(PER_IDENTITY, (hexmesh, embedding, capture, test, meta, weights, mapping, mapping_meta)))
+    for key, vals in lists.items():
+        if len(vals) != len(identities):
+            raise click.BadParameter(f"given {len(vals)} times for {len(identities)} identities",
+                                     param_hint="--" + key.replace("_", "-"))  # fmt: skip
+    if len(models) != len(model_metas) or any("=" not in m for m in models):
+        raise click.BadParameter("give NAME=model.pt for each --model and one --model-meta each", param_hint="--model")
+    data = {}
+    for i, name in enumerate(identities):
+        paths = {k: v[i] for k, v in lists.items()}
+        test_path = paths.pop("test")
+        d = load_identity(name, **paths)
+        data[name] = (
+            d,
+            load_npz(test_path, required=("face", "mandible")),
+            load_npz(paths["weights"], required=("test_weights", "test_residual_mm", "train_weights")),
+        )
+    parsed = [(m.split("=", 1)[0], m.split("=", 1)[1], mm) for m, mm in zip(models, model_metas)]
+    run_evaluation(parsed, data, out_dir, device=device, seed=seed, progress=progress)
