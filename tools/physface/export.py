@@ -49,7 +49,8 @@ def write_vertex_animation(path, frames: np.ndarray, neutral: np.ndarray, fps: f
     meta = {"format": "vertex animation texture", "rows": "frames", "columns": "vertices",
             "channels": {"R": "x offset", "G": "y offset", "B": "z offset"}, "units": "mm",
             "frames": int(offsets.shape[0]), "vertices": int(offsets.shape[1]), "fps": float(fps),
-            "offset_min_mm": offsets.min(axis=(0, 1)).tolist(), "offset_max_mm": offsets.max(axis=(0, 1)).tolist()}  # fmt: skip
+            "offset_min_mm": offsets.min(axis=(0, 1)).tolist(),
+            "offset_max_mm": offsets.max(axis=(0, 1)).tolist()}  # fmt: skip
     with atomic_path(f"{path}.json", suffix=".json") as tmp:
         tmp.write_text(json.dumps(meta, indent=2))
     return meta
