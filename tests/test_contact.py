@@ -56,3 +56,22 @@ def test_intersecting_start_state_is_refused():
     x_free, _, _ = sim.forward(A)
     with pytest.raises(ValueError, match="collision-free"):
         solver.solve(A, None, x_free[0].numpy())
+
+
+def test_friction_drags_the_other_block_along():
+    """Block A presses on block B, then shears: with friction B's contact face follows A's sliding."""
+    from physface.contact import solve_sequence
+
+    sim, A, W, faces = _pushing_blocks()
+    A2 = A.clone()
+    hex_a = A[0, :, 0, 0, 0] != 1.0
+    A2[0, hex_a, :, 1, 0] = A2[0, hex_a, :, 0, 1] = 0.08  # shear in the x-y plane
+    seq = torch.cat([A, A2])
+    slide = {}
+    for mu in (0.0, 0.8):
+        solver = ContactSolver(sim, W, faces, ContactConfig(dhat_mm=0.1, rtol=1e-6, friction=mu))
+        x, stats = solve_sequence(solver, seq, None, sim.mesh.nodes)
+        assert all(s.converged for s in stats) and not solver.has_intersections(x[1])
+        face_b = W[8:] @ (x[1] - x[0])  # block B's vertices between the frames
+        slide[mu] = float(np.abs(face_b[:, 1]).max())
+    assert slide[0.8] > 1.5 * slide[0.0] + 1e-3, slide

@@ -44,6 +44,10 @@ class ContactConfig:
     """Largest node displacement of one iteration [mm] (long CCD sweeps are slow and memory hungry)."""
     cg_max_iter: int = 200
     """Conjugate-gradient cap per Newton direction."""
+    friction: float = 0.0
+    """Friction coefficient mu at the contacts (0: frictionless); lagged from the previous frame."""
+    friction_eps_mm: float = 1e-3
+    """Smoothed static friction: sliding below this displacement per frame [mm] counts as sticking."""
 
     @classmethod
     def from_dict(cls, d: dict | None) -> ContactConfig:
@@ -95,6 +99,7 @@ class ContactSolver:
         # additive CCD (conservative, fast near contact) rather than tight-inclusion's default, which took seconds
         # per call on nearly touching triangles
         self.ccd = ipctk.AdditiveCCD()
+        self.friction = ipctk.FrictionPotential(config.friction_eps_mm)
         self.bbox_diagonal = float(np.linalg.norm(np.ptp(rest, axis=0)))
         Kd = sim.K_ff_scipy.diagonal()
         self.average_stiffness = float(Kd.mean())  # plays IPC's "average mass" in the quasi-static setting
@@ -108,16 +113,37 @@ class ContactSolver:
     def has_intersections(self, x: np.ndarray) -> bool:
         return bool(self.ipctk.has_intersections(self.mesh, self.proxy(x)))
 
-    def _barrier(self, P, kappa, collisions):
+    def _barrier(self, P, kappa, collisions, friction=None):
+        """Barrier (+ lagged friction) energy of proxy positions P and its gradient on the nodes (N,3)."""
         B = kappa * self.barrier(collisions, self.mesh, P)
         g = kappa * self.barrier.gradient(collisions, self.mesh, P).reshape(-1, 3)
+        if friction is not None:
+            tangential, P_prev = friction
+            U = np.asfortranarray(P - P_prev)
+            B += self.friction(tangential, self.mesh, U)
+            g = g + self.friction.gradient(tangential, self.mesh, U).reshape(-1, 3)
         return B, self.WcT @ g
+
+    def _lagged_friction(self, x_prev: np.ndarray | None, kappa: float):
+        """Tangential collisions and sliding basis of the previous frame (lagged friction, IPC section 5)."""
+        if self.config.friction <= 0 or x_prev is None:
+            return None
+        P_prev = self.proxy(x_prev)
+        normal = self.ipctk.NormalCollisions()
+        normal.build(self.mesh, P_prev, self.config.dhat_mm)
+        tangential = self.ipctk.TangentialCollisions()
+        potential = self.ipctk.BarrierPotential(self.config.dhat_mm, kappa)
+        tangential.build(self.mesh, P_prev, normal, potential, self.config.friction)
+        return tangential, P_prev
 
     # ------------------------------------------------------------------ solve
     def solve(
-        self, A: torch.Tensor, bone_targets: torch.Tensor | None, x0: np.ndarray
+        self, A: torch.Tensor, bone_targets: torch.Tensor | None, x0: np.ndarray, x_prev: np.ndarray | None = None
     ) -> tuple[np.ndarray, ContactStats]:
-        """Contact-aware equilibrium of one frame: A (1,H,8,3,3), bone targets (1,B,3) or None, x0 (N,3)."""
+        """Contact-aware equilibrium of one frame: A (1,H,8,3,3), bone targets (1,B,3) or None, x0 (N,3).
+
+        ``x_prev`` (N,3), the previous frame's result, anchors the lagged friction (when friction > 0).
+        """
         ipctk, sim, cfg = self.ipctk, self.sim, self.config
         t0 = time.perf_counter()
         Ac, p = sim._prepare(A, bone_targets)
@@ -148,9 +174,10 @@ class ContactSolver:
                 gE_full.ravel(), gB_unit.ravel())  # fmt: skip
             kappa = max(kappa, 1e-12)
         dmin_prev = collisions.compute_minimum_distance(self.mesh, P) if len(collisions) else np.inf
+        friction = self._lagged_friction(x_prev if x_prev is not None else x0, kappa)
         it, res, converged = 0, np.inf, False
         for it in range(1, cfg.max_iter + 1):
-            B, gB = self._barrier(P, kappa, collisions)
+            B, gB = self._barrier(P, kappa, collisions, friction)
             g = gE + gB[self.free]
             res = float(np.linalg.norm(g)) / ref
             if res <= cfg.rtol:
@@ -160,6 +187,9 @@ class ContactSolver:
             eq = Equilibrium(x=torch.as_tensor(x, device=sim.device)[None], A=Ac, F=F, R=R)
             sim._prepare_adjoint(eq)
             HB = kappa * self.barrier.hessian(collisions, self.mesh, P, ipctk.PSDProjectionMethod.CLAMP)
+            if friction is not None:
+                U = np.asfortranarray(P - friction[1])
+                HB = HB + self.friction.hessian(friction[0], self.mesh, U, ipctk.PSDProjectionMethod.CLAMP)
             d = self._newton_direction(eq, HB, g, min(0.5, np.sqrt(res)))
             dx = np.zeros_like(x)
             dx[self.free] = d
@@ -175,7 +205,7 @@ class ContactSolver:
                 cn = ipctk.NormalCollisions()
                 cn.build(self.mesh, Pn, cfg.dhat_mm)
                 En, gEn, Fn, Rn = energy(xn, R)
-                Bn = kappa * self.barrier(cn, self.mesh, Pn)
+                Bn = self._barrier(Pn, kappa, cn, friction)[0]
                 if En + Bn <= total + 1e-4 * step * slope:
                     accepted = True
                     break
@@ -240,7 +270,7 @@ def solve_sequence(solver: ContactSolver, A: torch.Tensor, bone_targets: torch.T
     out, stats = [], []
     x = x0
     for t in range(A.shape[0]):
-        x, st = solver.solve(A[t : t + 1], None if bone_targets is None else bone_targets[t : t + 1], x)
+        x, st = solver.solve(A[t : t + 1], None if bone_targets is None else bone_targets[t : t + 1], x, x_prev=x)
         out.append(x)
         stats.append(st)
         if not st.converged and raise_on_failure:
