@@ -195,16 +195,16 @@ class Trainer:
         self.history: list[dict] = []
 
     # ------------------------------------------------------------------ one identity's frames
-    def predict(self, k: int, frames: torch.Tensor, weights: torch.Tensor | None = None, style=None,
-                warm: bool = True, stats: LayerStats | None = None):  # fmt: skip
-        """Face (T,V,3) [mm], canonical actuations (T,n,3,3) or None, world jaw (T,4,4) for identity k.
-
-        ``weights`` (T,K) and ``style`` (T,style_dim) override the identity's own blendweights and style code
-        (retargeting, style transfer); ``frames`` index its warm-start cache.
-        """
+    def constraints(self, k: int, weights: torch.Tensor, style: torch.Tensor | None = None,
+                    actuation_mask: torch.Tensor | None = None):  # fmt: skip
+        """The generated physical constraints of identity k for blendweights (T,K) and style codes (T,style_dim)
+        (default: its own). Returns (A (T,H,8,3,3) float64 material-space actuations, or (T,V,3) face
+        displacements for the displacement variant; canonical actuations (T,n,3,3) or None; world jaw (T,4,4);
+        bone targets (T,B,3) or None). ``actuation_mask`` (n,) in [0,1] blends the actuation towards the
+        identity where it is 1 (paralysis)."""
         p = self.ids[k]
-        b = p.weights[frames] if weights is None else weights.to(torch.float32)
-        s = self.model.style_codes[k].expand(len(b), -1) if style is None else style
+        b = weights.to(device=self.device, dtype=torch.float32)
+        s = self.model.style_codes[k].expand(len(b), -1) if style is None else style.to(self.device)
         z = self.model.code(b, s)
         m = self.model.modulation_code(z)
         jaw = jaw_to_identity(self.model.jaw_transform(z), p.jaw_frame)
@@ -213,18 +213,37 @@ class Trainer:
             d = d * self.cfg.displacement_scale_mm
             if p.R is not None:
                 d = torch.einsum("nji,tnj->tni", p.R, d)
-            return p.neutral[None] + d.double(), None, jaw
+            return d.double(), None, jaw, None
         Ac = self.model.actuation_field(p.X, m)  # (T,n,3,3) canonical
         A = Ac if p.R is None else p.R.transpose(1, 2)[None] @ Ac @ p.R[None]
-        H = p.sim.H
-        A = A.reshape(len(b), H, 8, 3, 3).double()
+        if actuation_mask is not None:
+            s_ = actuation_mask.to(A.dtype)[None, :, None, None]
+            A = (1 - s_) * A + s_ * torch.eye(3, dtype=A.dtype, device=A.device)
+        A = A.reshape(len(b), p.sim.H, 8, 3, 3).double()
         targets = None if p.bones is None else p.bones.targets(jaw.double())
+        return A, Ac, jaw, targets
+
+    def predict(self, k: int, frames: torch.Tensor, weights: torch.Tensor | None = None, style=None,
+                warm: bool = True, stats: LayerStats | None = None, actuation_mask=None):  # fmt: skip
+        """Face (T,V,3) [mm], canonical actuations (T,n,3,3) or None, world jaw (T,4,4) for identity k.
+
+        ``weights`` (T,K) and ``style`` (T,style_dim) override the identity's own blendweights and style code
+        (retargeting, style transfer); ``frames`` index its warm-start cache.
+        """
+        p = self.ids[k]
+        b = p.weights[frames] if weights is None else weights
+        A, Ac, jaw, targets = self.constraints(k, b, style, actuation_mask)
+        if p.sim is None:
+            return p.neutral[None] + A, None, jaw
         x0 = p.cache[frames] if warm else None
         x = simulate(p.sim, A, targets, x0=x0, stats=stats)
         if warm:
             p.cache[frames] = x.detach()
-        face = torch.stack([torch.sparse.mm(p.W_face, x[t]) for t in range(len(b))])
-        return face, Ac, jaw
+        return self.embed_face(k, x), Ac, jaw
+
+    def embed_face(self, k: int, x: torch.Tensor) -> torch.Tensor:
+        """Embedded face vertices (T,V,3) of lattice nodes x (T,N,3)."""
+        return torch.stack([torch.sparse.mm(self.ids[k].W_face, xt) for xt in x])
 
     def losses(self, k: int, frames: torch.Tensor, stats: LayerStats | None = None) -> dict:
         p, cfg = self.ids[k], self.cfg
