@@ -294,10 +294,48 @@ class Trainer:
             (cfg.w_lip * lip).backward()
         self.optimizer.step()
         self.step += 1
-        record.update(terms, lipschitz=float(lip), pd_iterations=float(np.mean(pd_its)) if pd_its else 0.0,
+        record.update(terms, lipschitz=float(lip.detach()), pd_iterations=float(np.mean(pd_its)) if pd_its else 0.0,
                       seconds_forward=t_fwd, seconds_backward=t_bwd, seconds=time.perf_counter() - t0)  # fmt: skip
         self.history.append(record)
         return record
+
+    @classmethod
+    def for_inference(cls, model_path, meta_path, target: IdentityData, device="cpu") -> Trainer:
+        """A trained model driving ``target`` (any identity with a lattice and mapping). Style codes by the
+        training identities' names: ``trainer.style_names``; pass explicit ``style`` codes to predict()."""
+        import json
+        from pathlib import Path
+
+        from .io import InputError
+
+        meta = json.loads(Path(meta_path).read_text())
+        cfg = replace(TrainConfig.from_dict(meta["config"]), steps=0)
+        self = cls.__new__(cls)
+        self.cfg, self.device = cfg, torch.device(device)
+        self.net_config = NetworkConfig.from_dict(meta["network"])
+        self.model = ConstraintGenerator(self.net_config, len(meta["identities"])).to(self.device)
+        try:
+            self.model.load_state_dict(torch.load(model_path, map_location=self.device, weights_only=True))
+        except Exception as exc:
+            raise InputError(model_path, f"cannot be loaded as the model of {meta_path} ({exc})") from exc
+        self.model.eval()
+        self.style_names = list(meta["identities"])
+        self.rng = torch.Generator().manual_seed(cfg.seed)
+        self.ids = [_Prepared(target, cfg, self.device)]
+        self.step, self.history, self.optimizer = 0, [], None
+        return self
+
+    def style_code(self, blend: dict[str, float]) -> torch.Tensor:
+        """A style code (style_dim,) as a blend of training identities' codes, e.g. {"id0": 0.3, "id1": 0.7}."""
+        names = getattr(self, "style_names", [p.data.name for p in self.ids])
+        unknown = sorted(set(blend) - set(names))
+        if unknown:
+            raise ValueError(f"unknown style(s) {unknown}; the model knows {names}")
+        total = sum(blend.values())
+        if abs(total - 1.0) > 1e-6:
+            raise ValueError(f"style blend weights must sum to 1, they sum to {total:g}")
+        codes = self.model.style_codes
+        return sum(w * codes[names.index(n)] for n, w in blend.items())
 
     # ------------------------------------------------------------------ checkpoints
     def state(self) -> dict:

@@ -1,0 +1,181 @@
+"""Inference: (blendweights, style, target identity) -> collision-free face animation (paper 4.4, 5.2-5.4).
+
+The trained constraint generator gives per frame the actuations and the jaw; the simulator gives the
+equilibrium without contact (warm-started frame to frame) and, with ``ipc``, the contact-aware equilibrium of
+:class:`physface.contact.ContactSolver` on the lip region, each frame started from the previous frame's
+collision-free result (the first from the rest shape). Effects: style blends (style interpolation), driving
+blendweights of any identity (retargeting), lip friction, paralysis (actuation blended to identity in a region)
+and osteotomy (the mandible reshaped, the tissue re-voxelized, the same actuation sequence replayed).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, fields
+
+import numpy as np
+import scipy.sparse as sp
+import torch
+from scipy.spatial import cKDTree
+from tqdm.auto import tqdm
+
+from .contact import ContactConfig, ContactSolver
+from .train import Trainer
+
+log = logging.getLogger("physface.infer")
+
+REGIONS = ("left", "right", "upper", "lower")
+
+
+@dataclass(frozen=True)
+class InferConfig:
+    """Settings of ``physface infer`` (config key ``infer``)."""
+
+    batch: int = 8
+    """Frames solved together without contact."""
+    contact: dict | None = None
+    """ContactConfig fields for the IPC solve (dhat_mm, friction, ...)."""
+    paralysis_strength: float = 1.0
+    """Blend of the actuation towards identity inside the paralysis region (1: fully paralysed)."""
+
+    @classmethod
+    def from_dict(cls, d: dict | None) -> InferConfig:
+        d = dict(d or {})
+        names = {f.name for f in fields(cls)}
+        unknown = sorted(set(d) - names)
+        if unknown:
+            raise ValueError(f"unknown infer setting(s) {unknown}; known: {sorted(names)}")
+        cfg = cls(**d)
+        ContactConfig.from_dict(cfg.contact)
+        if not 0.0 <= cfg.paralysis_strength <= 1.0 or cfg.batch < 1:
+            raise ValueError("paralysis_strength must lie in [0, 1] and batch be >= 1")
+        return cfg
+
+
+def parse_style(spec: str) -> dict[str, float]:
+    """'id0' -> {'id0': 1}; 'id0:0.3,id1:0.7' -> {'id0': 0.3, 'id1': 0.7} (weights must sum to 1)."""
+    out = {}
+    for part in spec.split(","):
+        name, _, w = part.strip().partition(":")
+        if not name:
+            raise ValueError(f"empty style name in {spec!r}")
+        try:
+            out[name] = float(w) if w else 1.0
+        except ValueError as exc:
+            raise ValueError(f"style weight {w!r} of {name!r} is not a number") from exc
+    if abs(sum(out.values()) - 1.0) > 1e-6:
+        raise ValueError(f"style blend weights must sum to 1, {spec!r} sums to {sum(out.values()):g}")
+    return out
+
+
+def region_mask(region: str, face: np.ndarray, lip_mask: np.ndarray | None = None) -> np.ndarray:
+    """(V,) bool face-vertex mask of a named region: left / right (x of the head's own left, +x), upper / lower
+    (above / below the mouth: the lip vertices' mean height, else the face centre)."""
+    if region not in REGIONS:
+        raise ValueError(f"unknown region {region!r}; expected one of {REGIONS} or a vertex list file")
+    c = face.mean(0)
+    if region in ("left", "right"):
+        return face[:, 0] > c[0] if region == "left" else face[:, 0] < c[0]
+    y0 = face[lip_mask, 1].mean() if lip_mask is not None and lip_mask.any() else c[1]
+    return face[:, 1] > y0 if region == "upper" else face[:, 1] < y0
+
+
+def gauss_point_mask(face_mask: np.ndarray, face: np.ndarray, gauss_points: np.ndarray) -> np.ndarray:
+    """(n,) float mask of Gauss points: the mask value of the nearest face vertex (the region's tissue)."""
+    _, idx = cKDTree(face).query(gauss_points)
+    return face_mask[idx].astype(np.float64)
+
+
+def lip_proxy(W_face: sp.spmatrix, faces: np.ndarray, lip_mask: np.ndarray):
+    """Collision proxy of the lips: rows of the face embedding and the triangles wholly in the mask."""
+    tri = faces[lip_mask[faces].all(axis=1)]
+    if len(tri) == 0:
+        raise ValueError("the lip mask holds no whole triangle of the face")
+    used = np.unique(tri)
+    remap = np.full(len(lip_mask), -1)
+    remap[used] = np.arange(len(used))
+    return sp.csr_matrix(W_face)[used], remap[tri], used
+
+
+@dataclass
+class Animation:
+    """face (T,V,3) [mm]; nodes (T,N,3) [mm]; per-frame stats (arrays of length T)."""
+
+    face: np.ndarray
+    nodes: np.ndarray
+    stats: dict
+
+
+def animate(trainer: Trainer, weights: np.ndarray, style: torch.Tensor, cfg: InferConfig, ipc: bool = False,
+            lip_mask: np.ndarray | None = None, paralysis: np.ndarray | None = None, progress: bool = False
+            ) -> dict[str, Animation]:  # fmt: skip
+    """Animate identity 0 of ``trainer`` (from Trainer.for_inference). Returns {"noipc": ..., "ipc": ...}."""
+    p = trainer.ids[0]
+    if p.sim is None:
+        raise ValueError("the displacement variant has no physics to run inference with")
+    T = len(weights)
+    W = torch.as_tensor(weights, dtype=torch.float32)
+    S = style.expand(T, -1)
+    mask = None
+    if paralysis is not None:
+        gp = p.data.hexmesh.gauss_points().reshape(-1, 3)
+        face0 = p.neutral.cpu().numpy()
+        mask = torch.as_tensor(cfg.paralysis_strength * gauss_point_mask(paralysis, face0, gp), device=trainer.device)
+    out = {}
+    with torch.no_grad():
+        nodes, its, secs = [], [], []
+        prev = None
+        for s in tqdm(range(0, T, cfg.batch), desc="infer", disable=not progress):
+            fr = slice(s, min(T, s + cfg.batch))
+            A, _, _, targets = trainer.constraints(0, W[fr], S[fr], mask)
+            t0 = time.perf_counter()
+            x, info, _ = p.sim.forward(A, targets, x0=None if prev is None else prev.expand(A.shape[0], -1, -1))
+            secs += [(time.perf_counter() - t0) / A.shape[0]] * A.shape[0]
+            its += info.iterations.tolist()
+            nodes.append(x)
+            prev = x[-1:]
+        x = torch.cat(nodes)
+        out["noipc"] = Animation(face=trainer.embed_face(0, x).cpu().numpy(), nodes=x.cpu().numpy(),
+                                 stats={"iterations": np.array(its), "seconds": np.array(secs)})  # fmt: skip
+        if ipc:
+            if lip_mask is None:
+                raise ValueError("IPC needs the lip mask (capture meta.npz)")
+            Wf = p.data.embedding["face"].matrix(p.data.hexmesh.hexes, p.sim.N)
+            Wc, tri, _ = lip_proxy(Wf, p.data.faces, lip_mask)
+            solver = ContactSolver(p.sim, Wc, tri, ContactConfig.from_dict(cfg.contact))
+            x_prev = p.data.hexmesh.nodes.copy()
+            xs, st = [], []
+            for t in tqdm(range(T), desc="infer ipc", disable=not progress):
+                A, _, _, targets = trainer.constraints(0, W[t : t + 1], S[t : t + 1], mask)
+                x_new, stats = solver.solve(A, targets, x_prev, x_prev=x_prev)
+                xs.append(x_new)
+                st.append(stats)
+                x_prev = x_new
+            xi = np.stack(xs)
+            out["ipc"] = Animation(face=np.stack([Wf @ xt for xt in xi]), nodes=xi,
+                                   stats={k: np.array([getattr(s_, k) for s_ in st]) for k in
+                                          ("iterations", "residual", "min_distance_mm", "n_collisions", "seconds",
+                                           "converged")})  # fmt: skip
+    return out
+
+
+def count_intersecting_frames(faces_seq: np.ndarray, tri: np.ndarray, lip_mask: np.ndarray) -> np.ndarray:
+    """(T,) bool: the lip region of each output surface self-intersects (ipctk's triangle-triangle test)."""
+    import ipctk
+
+    sub = tri[lip_mask[tri].all(axis=1)]
+    used = np.unique(sub)
+    remap = np.full(len(lip_mask), -1)
+    remap[used] = np.arange(len(used))
+    sub = remap[sub].astype(np.int32)
+    mesh = ipctk.CollisionMesh(np.asfortranarray(faces_seq[0][used]), np.asfortranarray(ipctk.edges(sub)),
+                               np.asfortranarray(sub))  # fmt: skip
+    return np.array([ipctk.has_intersections(mesh, np.asfortranarray(f[used])) for f in faces_seq])
+
+
+def scale_mandible(vertices: np.ndarray, scale: float, about: np.ndarray) -> np.ndarray:
+    """Osteotomy: the mandible scaled by ``scale`` about the point ``about`` (e.g. its hinge origin)."""
+    if not scale > 0:
+        raise ValueError(f"osteotomy scale must be positive, got {scale}")
+    return about + scale * (np.asarray(vertices) - about)
