@@ -179,3 +179,42 @@ def scale_mandible(vertices: np.ndarray, scale: float, about: np.ndarray) -> np.
     if not scale > 0:
         raise ValueError(f"osteotomy scale must be positive, got {scale}")
     return about + scale * (np.asarray(vertices) - about)
+
+
+def load_target(name, hexmesh, embedding, meta, mapping, mapping_meta, n_expressions: int):
+    """The identity to animate (its geometry, jaw frame, lip mask and mapping) as IdentityData + lip mask."""
+    from .embedding import Embedding
+    from .io import InputError, load_npz
+    from .lattice import HexMesh
+    from .mapping import load_mapping
+    from .train import IdentityData
+
+    mesh = HexMesh.from_npz(hexmesh)
+    emb = Embedding.from_npz(embedding, n_hexes=mesh.n_hexes)
+    if "face" not in emb or "face" not in emb.faces:
+        raise InputError(embedding, "holds no embedded face with its triangles (face_hex, face_faces)")
+    m = load_npz(meta, required=("jaw_frame", "lip_mask"))
+    V = len(emb["face"].hex)
+    if m["lip_mask"].shape != (V,):
+        raise InputError(meta, f"lip_mask must be ({V},) to match the embedded face, got {m['lip_mask'].shape}")
+    neutral = emb["face"].matrix(mesh.hexes, mesh.n_nodes) @ mesh.nodes
+    data = IdentityData(name=name, hexmesh=mesh, embedding=emb, faces=emb.faces["face"], jaw_frame=m["jaw_frame"],
+                        frames_face=neutral[None], frames_jaw=np.eye(4)[None], weights=np.zeros((1, n_expressions)),
+                        mapping=load_mapping(mapping, mapping_meta))  # fmt: skip
+    return data, m["lip_mask"].astype(bool), m
+
+
+def load_weights(path, key: str | None, n_expressions: int) -> np.ndarray:
+    """Blendweights (T,K) from a weights file: ``key`` or, by default, test_weights / weights."""
+    from .io import InputError, load_npz
+
+    d = load_npz(path)
+    key = key or next((k for k in ("test_weights", "weights") if k in d), None)
+    if key is None or key not in d:
+        raise InputError(path, f"holds no blendweights (keys {sorted(d)}; give --weights-key)")
+    w = np.asarray(d[key], np.float64)
+    if w.ndim != 2 or w.shape[1] != n_expressions:
+        raise InputError(path, f"{key} must be (T,{n_expressions}) for this model, got {w.shape}")
+    if len(w) == 0 or not np.isfinite(w).all():
+        raise InputError(path, f"{key} is empty or holds NaN")
+    return w

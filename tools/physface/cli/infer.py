@@ -1,0 +1,119 @@
+"""``physface infer``: drive a trained model for an identity, with contact and physical effects."""
+
+from __future__ import annotations
+
+import json
+import logging
+from pathlib import Path
+
+import click
+import numpy as np
+
+from .options import common_options
+
+log = logging.getLogger("physface.infer")
+
+
+@click.command("infer")
+@click.option("--model", required=True, type=click.Path(dir_okay=False), help="Trained model.pt.")
+@click.option("--model-meta", required=True, type=click.Path(dir_okay=False), help="Its model.json.")
+@click.option("--identity", required=True, help="Name of the identity whose geometry and jaw frame are driven.")
+@click.option("--hexmesh", required=True, type=click.Path(dir_okay=False), help="The identity's hexmesh.npz.")
+@click.option("--embedding", required=True, type=click.Path(dir_okay=False), help="The identity's embedding.npz.")
+@click.option("--meta", required=True, type=click.Path(dir_okay=False), help="The identity's capture/meta.npz.")
+@click.option("--mapping", required=True, type=click.Path(dir_okay=False), help="The identity's mapping.pt.")
+@click.option("--mapping-meta", required=True, type=click.Path(dir_okay=False), help="The identity's mapping.json.")
+@click.option("--style", required=True, help="A training identity's style, or a blend 'a:0.3,b:0.7'.")
+@click.option(
+    "--weights",
+    required=True,
+    type=click.Path(dir_okay=False),
+    help="Blendweights: a weights.npz of any identity (retargeting) or an npz with 'weights' (T,K).",
+)
+@click.option("--weights-key", default=None, help="Key of the blendweights in --weights [test_weights/weights].")
+@click.option("--ipc/--no-ipc", default=True, show_default=True, help="Contact-aware solve on the lips.")
+@click.option("--friction", type=float, default=None, help="Lip friction coefficient (overrides the config).")
+@click.option("--paralysis", default=None, help="Region (left/right/upper/lower) or an npz with 'vertices'.")
+@click.option("--config", "config_json", default=None, help="infer settings (InferConfig fields) as JSON.")
+@click.option("--fps", type=float, default=30.0, show_default=True, help="Frame rate written to the exports.")
+@click.option("--out-dir", required=True, type=click.Path(file_okay=False), help="Output folder.")
+@common_options
+def command(model, model_meta, identity, hexmesh, embedding, meta, mapping, mapping_meta, style, weights,
+            weights_key, ipc, friction, paralysis, config_json, fps, out_dir, device, seed, progress):  # fmt: skip
+    """Animate an identity with a trained model: its geometry, a (blended) style, any blendweight sequence.
+
+    Writes anim.npz (with --ipc the contact-aware result; anim_noipc.npz beside it), an OBJ sequence,
+    an OpenEXR vertex-animation texture anim.exr (+ .json), strip.png and report.json (per-frame solver stats,
+    frames whose lips intersect with and without contact).
+
+    Example:
+
+    \b
+        physface infer --model results/all/train_actuation/CSWL/model.pt
+            --model-meta results/all/train_actuation/CSWL/model.json --identity id0
+            --hexmesh results/id0/voxelize/hexmesh.npz --embedding results/id0/voxelize/embedding.npz
+            --meta results/id0/capture/meta.npz --mapping results/id0/pretrain_mapping/mapping.pt
+            --mapping-meta results/id0/pretrain_mapping/mapping.json --style id1
+            --weights results/id0/project_blendshapes/weights.npz --out-dir results/id0/infer/transfer_id1
+    """
+    from ..infer import InferConfig, animate, load_target, load_weights, parse_style, region_mask
+    from ..io import InputError, load_npz
+    from ..train import Trainer
+
+    try:
+        values = json.loads(config_json) if config_json else {}
+        if friction is not None:
+            values["contact"] = {**(values.get("contact") or {}), "friction": friction}
+        cfg = InferConfig.from_dict(values)
+        blend = parse_style(style)
+    except (json.JSONDecodeError, ValueError, TypeError) as exc:
+        raise click.BadParameter(str(exc), param_hint="--config/--style") from exc
+    K = json.loads(Path(model_meta).read_text())["network"]["n_expressions"]
+    target, lip_mask, _ = load_target(identity, hexmesh, embedding, meta, mapping, mapping_meta, K)
+    w = load_weights(weights, weights_key, K)
+    inf = Trainer.for_inference(model, model_meta, target, device=device)
+    try:
+        code = inf.style_code(blend)
+    except ValueError as exc:
+        raise click.BadParameter(str(exc), param_hint="--style") from exc
+    para = None
+    if paralysis:
+        face0 = inf.ids[0].neutral.cpu().numpy()
+        if Path(paralysis).suffix == ".npz":
+            idx = load_npz(paralysis, required=("vertices",))["vertices"].astype(int).ravel()
+            if len(idx) and (idx.min() < 0 or idx.max() >= len(face0)):
+                raise InputError(paralysis, f"vertex indices out of range [0, {len(face0)})")
+            para = np.zeros(len(face0), bool)
+            para[idx] = True
+        else:
+            try:
+                para = region_mask(paralysis, face0, lip_mask)
+            except ValueError as exc:
+                raise click.BadParameter(str(exc), param_hint="--paralysis") from exc
+    anims = animate(inf, w, code.detach(), cfg, ipc=ipc, lip_mask=lip_mask, paralysis=para, progress=progress)
+    write_outputs(Path(out_dir), anims, inf, lip_mask, fps)
+
+
+def write_outputs(out_dir: Path, anims: dict, inf, lip_mask, fps: float) -> None:
+    from ..export import render_strip, write_obj_sequence, write_vertex_animation
+    from ..infer import count_intersecting_frames
+    from ..io import save_npz
+
+    faces = inf.ids[0].data.faces
+    neutral = inf.ids[0].neutral.cpu().numpy()
+    report = {}
+    for key, anim in anims.items():
+        name = "anim" if (key == "ipc" or "ipc" not in anims) else "anim_noipc"
+        stats = {f"stat_{k}": np.asarray(v) for k, v in anim.stats.items()}
+        save_npz(out_dir / f"{name}.npz", {"face": anim.face, "faces": faces, "nodes": anim.nodes, **stats})
+        bad = count_intersecting_frames(anim.face, faces, lip_mask)
+        report[key] = {"frames": len(anim.face), "intersecting_frames": int(bad.sum()),
+                       "seconds_per_frame": float(np.mean(anim.stats["seconds"]))}  # fmt: skip
+        if key == "ipc":
+            report[key]["min_distance_mm"] = float(np.min(anim.stats["min_distance_mm"]))
+    final = anims.get("ipc", anims["noipc"])
+    write_obj_sequence(out_dir / "frames", final.face, faces)
+    write_vertex_animation(out_dir / "anim.exr", final.face, neutral, fps=fps)
+    render_strip(out_dir / "strip.png", final.face, faces)
+    (out_dir / "report.json").write_text(json.dumps(report, indent=2))
+    log.info("wrote %s: %s", out_dir, report)
