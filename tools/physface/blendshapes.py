@@ -230,9 +230,7 @@ def project_frames(
     for a in range(0, T, chunk):
         Y = np.asarray(frames[a : a + chunk], np.float64).reshape(-1, 3 * V) - flat_n
         B[a : a + chunk] = Y @ D / V
-    W, iterations, step = solve_box_qp(
-        G, B, sequence_pairs(sequence), config.smoothness, config.tol, config.max_iter
-    )
+    W, iterations, step = solve_box_qp(G, B, sequence_pairs(sequence), config.smoothness, config.tol, config.max_iter)
     residual = np.empty(T)
     for a in range(0, T, chunk):
         Y = np.asarray(frames[a : a + chunk], np.float64).reshape(-1, 3 * V) - flat_n
