@@ -12,7 +12,16 @@ from physface.lattice import GAUSS_POINTS, box_lattice, gauss_gradients, triline
 from physface.layer import LayerStats, simulate, sym_from6
 from physface.sim import ConvergenceError, ShapeTargetingSim, SimConfig
 
-torch.set_default_dtype(torch.float64)
+
+@pytest.fixture(autouse=True)
+def _float64():
+    """Every test here in float64 (the simulator's precision); restored afterwards for other modules."""
+    old = torch.get_default_dtype()
+    torch.set_default_dtype(torch.float64)
+    yield
+    torch.set_default_dtype(old)
+
+
 TIGHT = SimConfig(rtol=1e-13, adjoint_rtol=1e-13, polar_tol=1e-15, backend="cholespy")
 
 

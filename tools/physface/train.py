@@ -187,7 +187,7 @@ class Trainer:
                                        "siren_everywhere": sw["siren"]})  # fmt: skip
         self.net_config = net
         torch.manual_seed(cfg.seed)
-        self.model = ConstraintGenerator(net, len(identities)).to(self.device)
+        self.model = ConstraintGenerator(net, len(identities)).to(device=self.device, dtype=torch.float32)
         self.optimizer = torch.optim.Adam(self.model.parameters(), lr=cfg.lr)
         self.rng = torch.Generator().manual_seed(cfg.seed)
         self.ids = [_Prepared(d, cfg, self.device) for d in identities]
@@ -313,7 +313,9 @@ class Trainer:
         self = cls.__new__(cls)
         self.cfg, self.device = cfg, torch.device(device)
         self.net_config = NetworkConfig.from_dict(meta["network"])
-        self.model = ConstraintGenerator(self.net_config, len(meta["identities"])).to(self.device)
+        self.model = ConstraintGenerator(self.net_config, len(meta["identities"])).to(
+            device=self.device, dtype=torch.float32
+        )
         try:
             self.model.load_state_dict(torch.load(model_path, map_location=self.device, weights_only=True))
         except Exception as exc:
