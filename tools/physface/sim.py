@@ -177,8 +177,12 @@ class ShapeTargetingSim:
         self.fixed_coupling = torch.as_tensor(np.asarray(Kfc_xc).reshape(-1, 3), **dev)
         self.K_ff = _torch_csr(Kff.tocsr(), self.device)
         self.K_ff_scipy = Kff.tocsc()
-        # gradient norm of a uniform 1e-13 strain: below it a residual is round-off, whatever rtol says
-        self.gradient_floor = 1e-13 * self.mu * h**2 * np.sqrt(3 * max(self.n_free, 1))
+        # below this a gradient norm is round-off, whatever rtol says: the larger of a uniform 1e-13 strain's
+        # gradient and 1e-13 of the forces K x that cancel in grad = K x - b at positions of this size
+        # (coordinates far from the origin and stiff attachments raise the round-off)
+        free_np_rest = hexmesh.nodes[free_np]
+        kx = np.linalg.norm(np.asarray(Kff @ free_np_rest))
+        self.gradient_floor = max(1e-13 * self.mu * h**2 * np.sqrt(3 * max(self.n_free, 1)), 1e-13 * kx)
         self.factor = Factor(Kff, backend=config.backend, device=self.device)
         log.info(
             "lattice %d nodes (%d free), %d hexes; factored with %s in %.3f s",
