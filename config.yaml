@@ -19,3 +19,61 @@ simulate:
   adjoint_max_iter: 500           # conjugate-gradient cap before the direct fallback
   polar_tol: null                 # error bound of the polar rotations (null: rtol / 100)
   backend: auto                   # sparse Cholesky: auto (CHOLMOD on CPU if installed, else cholespy)
+
+project_blendshapes:
+  smoothness: 0.0                 # temporal smoothness between consecutive frames [mm^2 per unit weight^2]
+  tol: 1.0e-10                    # stop: projected-gradient step <= tol (blendweight units)
+  max_iter: 50000                 # solver iteration cap (not converging is an error)
+
+pretrain_mapping:
+  width: 64                       # hidden units per layer of the mapping MLP
+  depth: 3                        # hidden layers
+  activation: silu                # smooth hidden activation: silu, tanh or softplus
+  linear_skip: true               # linear term in the MLP (the affine part of the map)
+  steps: 2000                     # Adam steps
+  lr: 3.0e-3                      # initial learning rate (cosine decay to lr_final)
+  lr_final: 1.0e-4                # learning rate at the last step
+  elastic_weight: 0.05            # lambda_e of Eq. 2
+  n_samples: 2048                 # interior samples per step (N_e)
+  resample_every: 100             # fresh interior samples every this many steps
+  boneless_shell_depth_mm: 15.0   # without bones: samples within this depth under the skin [mm]
+  winding_threshold: 0.5          # inside = generalized winding number above this
+  eval_samples: 20000             # fresh interior samples for the report
+  log_every: 200                  # loss line in the log every this many steps
+
+synth:
+  seed: 0                         # master seed of the synthetic data set
+  n_expressions: 20               # K blendweights / static expressions (ARKit-like names)
+  identities:                     # names of the synthetic identities
+    train: [id0, id1, id2, id3, id4, id5]
+    heldout: [id6, id7]
+  n_train_frames: 300             # performance frames per identity for training
+  n_test_frames: 100              # held-out performance frames per identity
+  sequence_frames: 100            # frames per performance sequence
+  fps: 30.0                       # frame rate of the performances [1/s]
+  events_per_second: 2.0          # expression events (smooth bumps) per second
+  event_seconds: 1.0              # mean duration of an event [s]
+  noise_mm: 0.05                  # Gaussian capture noise per coordinate [mm]
+  interpenetration_fraction: 0.05 # fraction of performance frames with the lower lip pushed into the upper
+  interpenetration_depth_mm: 0.8  # how far [mm]
+  face_vertices: 3000             # template face size (vertices)
+  bone_vertices: 800              # template skull / mandible size (vertices each)
+  lip_gap_mm: 0.7                 # mouth slit at rest [mm] (below sim_spacing_mm)
+  contour_grid_mm: 1.5            # contour grid of the template surfaces [mm]
+  sim_spacing_mm: 6.0             # lattice of the ground-truth simulation [mm] (~3k hexes)
+  voxel_subsamples: 4             # voxelization samples per cell and axis
+  rtol: 1.0e-6                    # forward stop of the ground-truth solves
+  max_iter: 2000                  # iteration cap of the ground-truth solves
+  anderson: 10                    # Anderson history of the ground-truth solves
+  attachment_weight: 100.0        # bone attachment stiffness (as simulate.attachment_weight)
+  batch: 4                        # frames solved together
+  identity_scale: 1.0             # amplitude of the identity deformations
+  style_strength: 1.0             # amplitude of the per-identity style perturbations
+  activation_max: 0.6             # saturation of muscle activations
+  jaw_angle_max: 0.3              # saturation of the jaw opening [rad]
+  protrusion_max_mm: 3.0          # saturation of the jaw protrusion [mm]
+  muscle_radius_mm: 6.0           # muscle tube radius [mm]
+  muscle_depth_mm: 4.0            # muscle depth under the skin [mm]
+  transfer_pairs: [[id0, id1], [id1, id0]]  # [target, source]: target geometry, source style
+  retarget_pairs: [[id0, id1], [id1, id0]]  # [target, source]: target geometry+style, source blendweights
+  contact_sheet: true             # render capture/contact_sheet.png

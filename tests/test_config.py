@@ -8,13 +8,16 @@ from pathlib import Path
 import jsonschema
 import pytest
 import yaml
+from physface.blendshapes import ProjectConfig
+from physface.mapping import MappingConfig
 from physface.sim import SimConfig
 from physface.voxelize import VoxelizeConfig
 
 ROOT = Path(__file__).resolve().parents[1]
 SCHEMA = yaml.safe_load((ROOT / "workflow/schemas/config.schema.yaml").read_text())
 CONFIG = yaml.safe_load((ROOT / "config.yaml").read_text())
-STAGES = {"voxelize": VoxelizeConfig, "simulate": SimConfig}
+STAGES = {"voxelize": VoxelizeConfig, "simulate": SimConfig, "project_blendshapes": ProjectConfig,
+          "pretrain_mapping": MappingConfig}
 
 
 def test_default_config_is_valid():

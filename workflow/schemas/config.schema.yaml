@@ -91,3 +91,321 @@ properties:
         type: string
         enum: [auto, cholmod, cholespy, superlu]
         default: auto
+  project_blendshapes:
+    description: Projection of the performance frames onto the identity's K static expressions (physface project-blendshapes; ProjectConfig).
+    type: object
+    additionalProperties: false
+    properties:
+      smoothness:
+        description: Temporal-smoothness weight between consecutive frames of one sequence [mm^2 per unit blendweight^2]; 0 is the independent per-frame bounded least squares.
+        type: number
+        minimum: 0
+        default: 0.0
+      tol:
+        description: Stop when the projected-gradient step max |W - clip(W - grad/Lip)| is at most this (blendweight units).
+        type: number
+        exclusiveMinimum: 0
+        default: 1.0e-10
+      max_iter:
+        description: Iteration cap of the bounded least-squares solver; not converging by then is an error.
+        type: integer
+        minimum: 1
+        default: 50000
+  pretrain_mapping:
+    description: Per-identity mapping MLP from material to canonical space, Eq. 2 (physface pretrain-mapping; MappingConfig).
+    type: object
+    additionalProperties: false
+    properties:
+      width:
+        description: Hidden units per layer of the mapping MLP.
+        type: integer
+        minimum: 1
+        default: 64
+      depth:
+        description: Hidden layers of the mapping MLP.
+        type: integer
+        minimum: 1
+        default: 3
+      activation:
+        description: Smooth hidden activation (the Jacobian must be differentiable).
+        type: string
+        enum: [silu, tanh, softplus]
+        default: silu
+      linear_skip:
+        description: Add a linear term to the MLP output (carries the affine part of the map).
+        type: boolean
+        default: true
+      steps:
+        description: Adam steps.
+        type: integer
+        minimum: 1
+        default: 2000
+      lr:
+        description: Initial learning rate (cosine decay to lr_final).
+        type: number
+        exclusiveMinimum: 0
+        default: 3.0e-3
+      lr_final:
+        description: Learning rate at the last step.
+        type: number
+        exclusiveMinimum: 0
+        default: 1.0e-4
+      elastic_weight:
+        description: lambda_e of Eq. 2, weight of the elastic term min_R ||grad phi - R||_F against the correspondence term (lengths in units of the face's half extent).
+        type: number
+        minimum: 0
+        default: 0.05
+      n_samples:
+        description: N_e, soft-tissue samples per step for the elastic term.
+        type: integer
+        minimum: 1
+        default: 2048
+      resample_every:
+        description: Draw fresh soft-tissue samples every this many steps.
+        type: integer
+        minimum: 1
+        default: 100
+      boneless_shell_depth_mm:
+        description: Without bones (ICT-FaceKit), soft-tissue samples lie inside the face and within this depth of its surface [mm].
+        type: number
+        exclusiveMinimum: 0
+        default: 15.0
+      winding_threshold:
+        description: A point is inside a surface when its generalized winding number exceeds this value.
+        type: number
+        exclusiveMinimum: 0
+        exclusiveMaximum: 1
+        default: 0.5
+      eval_samples:
+        description: Fresh soft-tissue samples for the report (elastic residual, fold fraction).
+        type: integer
+        minimum: 1
+        default: 20000
+      log_every:
+        description: Write a loss line to the log every this many steps.
+        type: integer
+        minimum: 1
+        default: 200
+  synth:
+    description: Synthetic identities with ground truth (physface synth; SynthConfig).
+    type: object
+    additionalProperties: false
+    properties:
+      seed:
+        description: 'Master seed: every random choice derives from (seed, identity name, purpose).'
+        type: integer
+        default: 0
+        minimum: 0
+      n_expressions:
+        description: K, the number of blendweights / static expressions (ARKit-like names, numbered beyond 20).
+        type: integer
+        default: 20
+        minimum: 1
+      identities:
+        description: Names of the synthetic identities, for training and held out.
+        type: object
+        additionalProperties: false
+        required:
+        - train
+        - heldout
+        properties:
+          train:
+            description: Training identities.
+            type: array
+            items:
+              type: string
+              minLength: 1
+            minItems: 1
+            default:
+            - id0
+            - id1
+            - id2
+            - id3
+            - id4
+            - id5
+          heldout:
+            description: Held-out identities.
+            type: array
+            items:
+              type: string
+              minLength: 1
+            default:
+            - id6
+            - id7
+        default:
+          train:
+          - id0
+          - id1
+          - id2
+          - id3
+          - id4
+          - id5
+          heldout:
+          - id6
+          - id7
+      n_train_frames:
+        description: Performance frames per identity for training.
+        type: integer
+        default: 300
+        minimum: 1
+      n_test_frames:
+        description: Held-out performance frames per identity.
+        type: integer
+        default: 100
+        minimum: 1
+      sequence_frames:
+        description: Frames per performance sequence (the last one of a split may be shorter).
+        type: integer
+        default: 100
+        minimum: 1
+      fps:
+        description: Frame rate of the performance sequences [1/s].
+        type: number
+        default: 30.0
+        exclusiveMinimum: 0
+      events_per_second:
+        description: Expression events (smooth bumps of one blendweight) started per second of performance.
+        type: number
+        default: 2.0
+        minimum: 0
+      event_seconds:
+        description: Mean duration of an expression event [s].
+        type: number
+        default: 1.0
+        exclusiveMinimum: 0
+      noise_mm:
+        description: Standard deviation of the Gaussian capture noise per vertex coordinate [mm].
+        type: number
+        default: 0.05
+        minimum: 0
+      interpenetration_fraction:
+        description: Fraction of performance frames whose lower lip is pushed into the upper lip.
+        type: number
+        default: 0.05
+        minimum: 0
+        maximum: 1
+      interpenetration_depth_mm:
+        description: How far those lower-lip vertices are pushed up [mm].
+        type: number
+        default: 0.8
+        minimum: 0
+      face_vertices:
+        description: About this many face vertices in the template.
+        type: integer
+        default: 3000
+        minimum: 100
+      bone_vertices:
+        description: About this many vertices per bone (skull, mandible) in the template.
+        type: integer
+        default: 800
+        minimum: 50
+      lip_gap_mm:
+        description: Thickness of the mouth slit at rest [mm]; below sim_spacing_mm.
+        type: number
+        default: 0.7
+        exclusiveMinimum: 0
+      contour_grid_mm:
+        description: Step of the grid the template surfaces are contoured on [mm].
+        type: number
+        default: 1.5
+        exclusiveMinimum: 0
+      sim_spacing_mm:
+        description: Lattice spacing of the ground-truth simulation [mm].
+        type: number
+        default: 6.0
+        exclusiveMinimum: 0
+      voxel_subsamples:
+        description: Samples per cell and axis of the ground-truth voxelization.
+        type: integer
+        default: 4
+        minimum: 1
+      rtol:
+        description: Forward stop of the ground-truth solves (as simulate.rtol).
+        type: number
+        default: 1.0e-06
+        exclusiveMinimum: 0
+      max_iter:
+        description: Iteration cap of the ground-truth solves.
+        type: integer
+        default: 2000
+        minimum: 1
+      anderson:
+        description: Anderson history size of the ground-truth solves.
+        type: integer
+        default: 10
+        minimum: 0
+      attachment_weight:
+        description: Bone attachment stiffness of the ground-truth solves (as simulate.attachment_weight).
+        type: number
+        default: 100.0
+        exclusiveMinimum: 0
+      batch:
+        description: Frames solved together (one warm start per batch).
+        type: integer
+        default: 4
+        minimum: 1
+      identity_scale:
+        description: 'Multiplies every amplitude of the identity deformations (0: all identities are the template).'
+        type: number
+        default: 1.0
+        minimum: 0
+      style_strength:
+        description: 'Multiplies every per-identity style perturbation (0: the shared base style).'
+        type: number
+        default: 1.0
+        minimum: 0
+      activation_max:
+        description: Saturation of the muscle activations, a = a_max tanh(u / a_max).
+        type: number
+        default: 0.6
+        exclusiveMinimum: 0
+      jaw_angle_max:
+        description: Saturation of the jaw opening angle [rad].
+        type: number
+        default: 0.3
+        exclusiveMinimum: 0
+      protrusion_max_mm:
+        description: Saturation of the jaw protrusion [mm].
+        type: number
+        default: 3.0
+        exclusiveMinimum: 0
+      muscle_radius_mm:
+        description: Radius of the muscles' Gaussian tube support [mm].
+        type: number
+        default: 6.0
+        exclusiveMinimum: 0
+      muscle_depth_mm:
+        description: Depth of the muscle lines under the skin [mm].
+        type: number
+        default: 4.0
+        minimum: 0
+      transfer_pairs:
+        description: '[target, source] pairs: the target''s geometry performing the source''s style on the target''s
+          test curves (style-transfer truth).'
+        type: array
+        items: &id001
+          type: array
+          items:
+            type: string
+            minLength: 1
+          minItems: 2
+          maxItems: 2
+        default:
+        - - id0
+          - id1
+        - - id1
+          - id0
+      retarget_pairs:
+        description: '[target, source] pairs: the target''s geometry and style driven by the source''s test blendweights
+          (retargeting truth).'
+        type: array
+        items: *id001
+        default:
+        - - id0
+          - id1
+        - - id1
+          - id0
+      contact_sheet:
+        description: 'Render the K expressions to capture/contact_sheet.png (false: a 1x1 placeholder image).'
+        type: boolean
+        default: true

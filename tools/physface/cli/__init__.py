@@ -15,8 +15,12 @@ import click
 COMMANDS = {
     "voxelize": "voxelize",
     "simulate": "simulate",
+    "synth": "synth",
     "project-blendshapes": "project_blendshapes",
     "pretrain-mapping": "pretrain_mapping",
+    "train-actuation": "train_actuation",
+    "evaluate": "evaluate",
+    "infer": "infer",
 }
 
 

@@ -25,8 +25,8 @@ MOUTH_Y = -24.0
 """y of the mouth slit's mid-plane [mm]."""
 MOUTH_HALF_WIDTH = 21.0
 """half width of the mouth slit along x [mm]."""
-SLIT_BACK_Z = 38.0
-"""depth of the slit: it is cut into the face for z > SLIT_BACK_Z [mm]."""
+SLIT_BACK_Z = 27.0
+"""depth of the slit: it is cut into the face for z > SLIT_BACK_Z [mm], back to the teeth (the oral cavity)."""
 JAW_ORIGIN = np.array([0.0, -6.0, -8.0])
 """a point on the canonical hinge axis (mid-point between the condyles) [mm]."""
 JAW_AXIS = np.array([1.0, 0.0, 0.0])
@@ -103,7 +103,7 @@ def face_sdf(P: np.ndarray, lip_gap: float) -> np.ndarray:
     d = _smin(d, _ellipsoid(P, (0, MOUTH_Y - 4.5, 47.5), (18, 6.0, 6.5)), 4.0)  # lower lip
     d = _smax(d, BACK_Z - P[..., 2], 2.0)  # back plane
     # the slit: a slab |y - MOUTH_Y| < gap/2, over an ellipse in x-z (front part only), cut into the face
-    ex = np.sqrt((P[..., 0] / MOUTH_HALF_WIDTH) ** 2 + np.maximum(SLIT_BACK_Z + 14.0 - P[..., 2], 0) ** 2 / 14.0**2)
+    ex = np.sqrt((P[..., 0] / MOUTH_HALF_WIDTH) ** 2 + np.maximum(44.0 - P[..., 2], 0) ** 2 / (44.0 - SLIT_BACK_Z) ** 2)
     slab = np.maximum(np.abs(P[..., 1] - MOUTH_Y) - lip_gap / 2, (ex - 1.0) * 8.0)
     return _smax(d, -slab, 1.5)
 
@@ -182,7 +182,7 @@ def _remesh(V, F, target_vertices: int, smooth: int = 0):
 
 def lip_masks(V: np.ndarray, gap: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(lip_mask, upper, lower) of face vertices near the slit: the collision-prone lips."""
-    near = (np.abs(V[:, 1] - MOUTH_Y) < 7.0) & (np.abs(V[:, 0]) < MOUTH_HALF_WIDTH + 3.0) & (V[:, 2] > SLIT_BACK_Z - 2)
+    near = (np.abs(V[:, 1] - MOUTH_Y) < 7.0) & (np.abs(V[:, 0]) < MOUTH_HALF_WIDTH + 3.0) & (V[:, 2] > 36.0)
     upper = near & (V[:, 1] > MOUTH_Y)
     lower = near & (V[:, 1] < MOUTH_Y)
     return near, upper, lower

@@ -1,0 +1,234 @@
+"""The synthetic-identity generator: template lips, identity maps, ground-truth physics, styles, files."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from click.testing import CliRunner
+from physface.cli import main
+from physface.io import load_npz
+from physface.synth import SynthConfig, generate_identity, identity_physics, psi, psi_inverse, sample_style
+from physface.synth import physics as ph
+from physface.synth.identity import min_jacobian_det, sample_identity
+from physface.synth.template import MOUTH_Y
+
+torch.set_num_threads(min(2, torch.get_num_threads()))
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = {"n_train_frames": 4, "n_test_frames": 3, "sequence_frames": 2, "sim_spacing_mm": 12.0,
+        "face_vertices": 1200, "bone_vertices": 400, "identities": {"train": ["id0", "id1"], "heldout": ["id2"]},
+        "transfer_pairs": [["id0", "id1"]], "retarget_pairs": [["id0", "id2"]], "fps": 10.0}  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def cfg():
+    return SynthConfig.from_dict(TINY)
+
+
+@pytest.fixture(scope="module")
+def phys(cfg):
+    return {n: identity_physics(cfg, n) for n in ("id0", "id1")}
+
+
+def _lip_gap(V, tpl):
+    from scipy.spatial import cKDTree
+
+    d, _ = cKDTree(V[tpl.upper_lip]).query(V[tpl.lower_lip])
+    return d
+
+
+def test_template_lips_are_separate_and_closer_than_a_cell(cfg, phys):
+    tpl = cfg.template()
+    assert tpl.upper_lip.any() and tpl.lower_lip.any()
+    assert not (tpl.upper_lip & tpl.lower_lip).any()
+    assert np.array_equal(tpl.lip_mask, tpl.upper_lip | tpl.lower_lip)
+    gap = _lip_gap(tpl.face_vertices, tpl)
+    assert 0 < gap.min() < min(2.0, cfg.sim_spacing_mm)  # vertex to vertex: the slit plus a mesh edge
+    import trimesh
+
+    for name, (V, F) in tpl.meshes().items():
+        assert trimesh.Trimesh(V, F, process=False).is_watertight, name
+    # the voxelized lattice keeps the lips apart: opening the jaw pulls the lower lip away, the upper stays
+    p = phys["id0"]
+    jaw = ph.jaw_transforms(p.frame, np.array([0.2]), np.array([0.0]))
+    face, _ = p.solve(np.zeros((1, ph.M_MUSCLES)), jaw)
+    rest = p.meshes["face"][0]
+    move = np.linalg.norm(face[0] - rest, axis=1)
+    assert move[tpl.lower_lip].mean() > 4.0
+    assert move[tpl.upper_lip].mean() < 0.8 * move[tpl.lower_lip].mean()
+    centre = np.abs(tpl.face_vertices[:, 0]) < 10.0  # the mouth opens in the middle
+
+    def opening(V):  # lowest point of the upper lip above the highest of the lower lip [mm]
+        return V[tpl.upper_lip & centre, 1].min() - V[tpl.lower_lip & centre, 1].max()
+
+    opened = psi_inverse(sample_identity(cfg.seed, "id0"), face[0])  # back in the canonical space
+    assert 0 < opening(tpl.face_vertices) < 1.5 and opening(opened) > opening(tpl.face_vertices) + 1.0
+
+
+def test_identities_correspond_and_are_smooth_non_folding_maps(cfg, phys):
+    tpl = cfg.template()
+    X = tpl.face_vertices
+    for name in ("id0", "id1"):
+        V, F = phys[name].meshes["face"]
+        assert np.array_equal(F, tpl.face_faces)
+        assert np.linalg.norm(V - X, axis=1).mean() > 1.0  # really a different face
+        prm = sample_identity(cfg.seed, name)
+        assert np.abs(psi_inverse(prm, psi(prm, X)) - X).max() < 1e-6
+        Q = np.random.default_rng(0).uniform(X.min(0), X.max(0), (5000, 3))
+        assert min_jacobian_det(prm, np.concatenate([X, Q])) > 0.3
+    assert np.abs(phys["id0"].meshes["face"][0] - phys["id1"].meshes["face"][0]).max() > 1.0
+
+
+def test_actuation_volume_preserving_and_identity_at_rest(cfg, phys):
+    G = phys["id0"].G
+    st = sample_style(cfg, "id0")
+    a0, ang0, pro0 = st(np.zeros((1, cfg.n_expressions)))
+    assert not a0.any() and not ang0.any() and not pro0.any()
+    assert torch.equal(ph.actuation(a0, G), torch.eye(3, dtype=torch.float64).expand(1, G.shape[1], 3, 3))
+    a, _, _ = st(np.random.default_rng(1).uniform(0, 1, (3, cfg.n_expressions)))
+    A = ph.actuation(a, G)
+    assert (torch.linalg.det(A) - 1).abs().max() < 1e-9
+    assert torch.allclose(A, A.transpose(-1, -2), atol=1e-12)
+    assert (A - torch.eye(3, dtype=torch.float64)).abs().max() > 0.1  # and it does something
+
+
+def test_styles_differ_and_are_nonlinear(cfg, phys):
+    """The same b = e_k gives different expressions on two identities (compared in the template)."""
+    names = ph.expression_names(cfg.n_expressions)
+    ks = [names.index(n) for n in ("mouthSmile_L", "mouthPucker", "browDown_L")]
+    E = np.eye(cfg.n_expressions)[ks]
+    disp = {}
+    for name, p in phys.items():
+        a, g, pr = sample_style(cfg, name)(E)
+        face, _ = p.solve(a, ph.jaw_transforms(p.frame, g, pr))
+        prm = sample_identity(cfg.seed, name)
+        disp[name] = psi_inverse(prm, face.reshape(-1, 3)).reshape(face.shape) - cfg.template().face_vertices
+    for i in range(len(ks)):
+        d0, d1 = disp["id0"][i], disp["id1"][i]
+        mag = np.linalg.norm(d0, axis=1).mean()
+        assert mag > 0.05
+        assert np.linalg.norm(d0 - d1, axis=1).mean() > 0.25 * mag
+    # the style map is not linear in b
+    st = sample_style(cfg, "id0")
+    b1, b2 = np.zeros((1, cfg.n_expressions)), np.zeros((1, cfg.n_expressions))
+    b1[0, ks[0]], b2[0, ks[1]] = 0.5, 0.5
+    lin = st(b1)[0] + st(b2)[0]
+    assert np.abs(st(b1 + b2)[0] - lin).max() > 1e-3 or np.abs(st(2 * b1)[0] - 2 * st(b1)[0]).max() > 1e-3
+
+
+def test_determinism(tmp_path):
+    small = {**TINY, "n_expressions": 3, "contact_sheet": False, "n_train_frames": 2, "n_test_frames": 2}
+    a = generate_identity(SynthConfig.from_dict(small), "id1")
+    b = generate_identity(SynthConfig.from_dict(small), "id1")
+    c = generate_identity(SynthConfig.from_dict({**small, "seed": 7}), "id1")
+    for part in ("capture", "truth"):
+        for fname, arrays in getattr(a, part).items():
+            for k, v in arrays.items():
+                assert np.array_equal(v, getattr(b, part)[fname][k], equal_nan=v.dtype.kind == "f"), (fname, k)
+    assert not np.allclose(a.capture["face.npz"]["vertices"], c.capture["face.npz"]["vertices"])
+    assert not np.allclose(a.capture["expressions.npz"]["face"], c.capture["expressions.npz"]["face"])
+
+
+def test_only_synth_and_evaluation_touch_truth():
+    """No stage but the generator and the evaluation may reference an identity's truth/ folder."""
+    pkg = ROOT / "tools" / "physface"
+    pattern = re.compile(r"""['"]truth['"/]|truth/|truth_dir|out[-_]truth|/\s*['"]truth""")
+    allowed = lambda p: (p.parts[0] == "synth" or p.as_posix() == "cli/synth.py"  # noqa: E731
+                         or re.match(r"(eval|evaluate)(\.py|$)", p.parts[-1] if len(p.parts) == 1 else p.parts[0]))
+    offenders = []
+    for path in pkg.rglob("*.py"):
+        rel = path.relative_to(pkg)
+        if pattern.search(path.read_text()) and not allowed(rel):
+            offenders.append(rel.as_posix())
+    assert offenders == []
+    assert pattern.search((pkg / "cli" / "synth.py").read_text())  # the scan does see a reference
+
+
+@pytest.mark.parametrize(
+    "patch, key",
+    [({"n_expressions": 0}, "n_expressions"), ({"n_train_frames": -1}, "n_train_frames"),
+     ({"seed": 1.5}, "seed"), ({"bogus": 1}, "bogus"), ({"noise_mm": -0.1}, "noise_mm"),
+     ({"sim_spacing_mm": 0}, "sim_spacing_mm"), ({"identities": {"train": ["a"]}}, "identities"),
+     ({"transfer_pairs": [["id0", "nobody"]]}, "transfer_pairs")],
+)  # fmt: skip
+def test_bad_config_values_are_refused(patch, key):
+    with pytest.raises(ValueError, match=key):
+        SynthConfig.from_dict({**TINY, **patch})
+    import json
+
+    r = CliRunner().invoke(main, ["synth", "--identity", "id0", "--config", json.dumps({**TINY, **patch}),
+                                  "--out-capture", "c", "--out-truth", "t"])  # fmt: skip
+    assert r.exit_code == 2 and key in r.output
+
+
+def test_cli_unknown_identity(tmp_path):
+    import json
+
+    r = CliRunner().invoke(main, ["synth", "--identity", "id9", "--config", json.dumps(TINY), "--out-capture",
+                                  str(tmp_path / "c"), "--out-truth", str(tmp_path / "t")])  # fmt: skip
+    assert r.exit_code == 2 and "id9" in r.output
+    assert not (tmp_path / "c").exists() and not (tmp_path / "t").exists()
+
+
+# keys of the capture format (data_layout.md, "The capture format")
+CAPTURE_KEYS = {
+    "face.npz": {"vertices", "faces"}, "skull.npz": {"vertices", "faces"}, "mandible.npz": {"vertices", "faces"},
+    "template.npz": {"face_vertices", "skull_vertices", "mandible_vertices", "jaw_origin", "jaw_axis"},
+    "meta.npz": {"lip_mask", "jaw_origin", "jaw_axis", "jaw_frame", "expression_names", "fps"},
+    "expressions.npz": {"face", "mandible"}, "train.npz": {"face", "mandible", "sequence"},
+    "test.npz": {"face", "mandible", "sequence"},
+}  # fmt: skip
+
+
+def test_cli_writes_exactly_the_listed_files(tmp_path):
+    import json
+
+    from physface.synth import CAPTURE_FILES, TRUTH_FILES
+
+    cap, tru = tmp_path / "results/id0/capture", tmp_path / "results/id0/truth"
+    r = CliRunner().invoke(main, ["synth", "--identity", "id0", "--config", json.dumps(TINY), "--out-capture",
+                                  str(cap), "--out-truth", str(tru), "--no-progress"])  # fmt: skip
+    assert r.exit_code == 0, r.output
+    assert sorted(p.name for p in cap.iterdir()) == sorted(CAPTURE_FILES)
+    assert sorted(p.name for p in tru.iterdir()) == sorted(TRUTH_FILES)
+    assert set(CAPTURE_FILES) == set(CAPTURE_KEYS) | {"contact_sheet.png"}
+    K = TINY.get("n_expressions", 20)
+    face = load_npz(cap / "face.npz")
+    V = len(face["vertices"])
+    for fname, keys in CAPTURE_KEYS.items():
+        d = load_npz(cap / fname)
+        assert set(d) == keys | {"schema_version"}, fname
+        for k, v in d.items():
+            if v.dtype.kind == "f":
+                assert np.isfinite(v).all(), (fname, k)
+    ex, tr, te, meta = (load_npz(cap / f) for f in ("expressions.npz", "train.npz", "test.npz", "meta.npz"))
+    assert ex["face"].shape == (K, V, 3) and ex["mandible"].shape == (K, 4, 4)
+    assert tr["face"].shape == (TINY["n_train_frames"], V, 3) and te["face"].shape == (TINY["n_test_frames"], V, 3)
+    assert tr["sequence"].tolist() == [0, 0, 1, 1] and tr["sequence"].dtype == np.int64
+    assert meta["lip_mask"].dtype == bool and meta["lip_mask"].shape == (V,)
+    assert meta["expression_names"].shape == (K,) and meta["expression_names"][0] == "jawOpen"
+    R = tr["mandible"][:, :3, :3]
+    assert np.allclose(np.linalg.det(R), 1.0) and np.allclose(R @ np.swapaxes(R, 1, 2), np.eye(3), atol=1e-12)
+    jaw_open = ex["mandible"][0]  # jawOpen rotates about the hinge: the jaw origin stays put
+    o = meta["jaw_origin"]
+    assert np.allclose(jaw_open[:3, :3] @ o + jaw_open[:3, 3], o + meta["jaw_frame"][:3, 2] * (
+        load_npz(tru / "expressions.npz")["jaw_protrusion"][0]), atol=1e-9)  # fmt: skip
+    tt = load_npz(tru / "test.npz")
+    assert tt["blendweights"].shape == (TINY["n_test_frames"], K)
+    # the capture is the truth plus noise (and lip pushes on the recorded frames only)
+    clean = tt["face_clean"]
+    diff = te["face"] - clean
+    ok = ~tt["interpenetrated"]
+    assert 0.0 < np.abs(diff[ok]).std() < 0.2
+    assert load_npz(tru / "transfer.npz")["face"].shape == (1, TINY["n_test_frames"], V, 3)
+    assert load_npz(tru / "retarget.npz")["sources"].tolist() == ["id2"]
+    from PIL import Image
+
+    assert Image.open(cap / "contact_sheet.png").size[0] > 200
+    # the neutral meshes voxelize (the contract with physface voxelize)
+    assert "vertices" in load_npz(cap / "skull.npz")
+    assert abs(float(np.median(face["vertices"][meta["lip_mask"], 1])) - MOUTH_Y) < 8.0

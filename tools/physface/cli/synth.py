@@ -1,0 +1,60 @@
+"""``physface synth``: one synthetic identity's capture (and its ground truth) from a seed, no download."""
+
+from __future__ import annotations
+
+import json
+import logging
+
+import click
+
+from .options import common_options
+
+log = logging.getLogger("physface.synth")
+
+
+@click.command("synth")
+@click.option("--identity", required=True, help="Identity name, one of the config's identities (e.g. id0).")
+@click.option("--config", "config_json", default=None, help="The synth section (SynthConfig fields) as JSON.")
+@click.option("--out-capture", required=True, type=click.Path(file_okay=False),
+              help="Capture folder (results/{identity}/capture): the files of data_layout.md's capture format.")
+@click.option("--out-truth", required=True, type=click.Path(file_okay=False),
+              help="Ground-truth folder (results/{identity}/truth): read by evaluation only.")
+@common_options
+def command(identity, config_json, out_capture, out_truth, device, seed, progress):
+    """Generate one synthetic identity: neutral meshes, K expressions and performances, simulated.
+
+    The identity is a smooth deformation of a procedural template; its expressions are simulated with the
+    project's shape-targeting solver from ground-truth muscle actuations and an identity-specific style.
+    Everything is deterministic in the config's seed and the identity's name (--seed is not used: the data
+    set's seed is part of the config). Every file is computed first and written at the end, atomically.
+
+    Example:
+
+    \b
+        physface synth --identity id0 --config '{"seed": 0}'
+        --out-capture results/id0/capture --out-truth results/id0/truth
+    """
+    import torch
+
+    from ..synth import SynthConfig, generate_identity
+
+    torch.set_num_threads(min(2, torch.get_num_threads()))
+    values = {}
+    if config_json:
+        try:
+            values = json.loads(config_json)
+        except json.JSONDecodeError as exc:
+            raise click.BadParameter(f"not valid JSON ({exc})", param_hint="--config") from exc
+        if not isinstance(values, dict):
+            raise click.BadParameter("expected a JSON object of SynthConfig fields", param_hint="--config")
+    try:
+        cfg = SynthConfig.from_dict(values)
+    except (TypeError, ValueError) as exc:
+        raise click.BadParameter(str(exc), param_hint="--config") from exc
+    if identity not in cfg.all_identities:
+        raise click.BadParameter(f"unknown identity {identity!r}; the config names {cfg.all_identities}",
+                                 param_hint="--identity")  # fmt: skip
+    out = generate_identity(cfg, identity, progress=progress)
+    paths = out.write(out_capture, out_truth)
+    log.info("%s: wrote %d files (%d hexes, %.1f s)", identity, len(paths), out.stats["n_hexes"],
+             out.stats["seconds_total"])  # fmt: skip
