@@ -1,8 +1,15 @@
 # physface configuration: one section per stage; every key is described in
 # workflow/schemas/config.schema.yaml (unknown keys are refused).
 
+seed: 0                           # seed of the learned stages (mapping, training, evaluation)
+
+experiments:
+  variants: [CSWL]                # models trained and evaluated by `snakemake` (rule all)
+  table1: [N, CS, CSL, CSW, CSWL, displacement, single, yang2022]  # `snakemake table1`
+  single_identities: [id0, id1, id2]  # identities with their own single-identity models (single, yang2022)
+
 voxelize:
-  spacing_mm: 3.0                 # cell edge length h [mm]
+  spacing_mm: 6.0                 # cell edge length h [mm] (~3-5k hexes on the synthetic faces)
   subsamples: 4                   # samples per cell and axis for tissue and piece detection
   max_cells: 2000000              # refuse lattices whose bounding box exceeds this many cells
   shell_depth_mm: null            # limit tissue to a shell under the skin (null: the whole volume)
@@ -77,3 +84,35 @@ synth:
   transfer_pairs: [[id0, id1], [id1, id0]]  # [target, source]: target geometry, source style
   retarget_pairs: [[id0, id1], [id1, id0]]  # [target, source]: target geometry+style, source blendweights
   contact_sheet: true             # render capture/contact_sheet.png
+
+train_actuation:
+  steps: 300                      # optimizer steps
+  lr: 1.0e-3                      # Adam learning rate at the start (cosine decay)
+  lr_final: 1.0e-4                # learning rate at the last step
+  identities_per_step: 2          # identities in one step's batch
+  frames_per_identity: 4          # frames per identity in one step's batch
+  w_normal: 1.0                   # normal term of Eq. 4
+  w_act: 0.01                     # lambda_act (Eq. 5, 7)
+  w_lip: 1.0e-6                   # lambda_lip (Eq. 6, 7)
+  w_jaw: 1.0                      # jaw supervision by the tracked mandible
+  act_samples: 2048               # Gauss points per frame in the actuation regularizer
+  displacement_scale_mm: 10.0     # displacement variant: output scale [mm]
+  checkpoint_every: 50            # steps between checkpoints
+  log_every: 10                   # steps between loss lines
+  network:                        # constraint generator sizes (NetworkConfig)
+    style_dim: 16
+    code_width: 64
+    width: 128
+    depth: 4
+    omega0: 30.0
+    input_scale_mm: 100.0
+  simulate:                       # simulator settings while training (SimConfig)
+    rtol: 1.0e-5
+    adjoint_rtol: 1.0e-5
+
+infer:
+  batch: 8                        # frames solved together without contact
+  contact:                        # IPC settings (ContactConfig)
+    dhat_mm: 0.2
+    friction: 0.0
+  paralysis_strength: 1.0         # actuation blend to identity inside a paralysis region

@@ -9,15 +9,19 @@ import jsonschema
 import pytest
 import yaml
 from physface.blendshapes import ProjectConfig
+from physface.infer import InferConfig
 from physface.mapping import MappingConfig
 from physface.sim import SimConfig
+from physface.synth import SynthConfig
+from physface.train import TrainConfig
 from physface.voxelize import VoxelizeConfig
 
 ROOT = Path(__file__).resolve().parents[1]
 SCHEMA = yaml.safe_load((ROOT / "workflow/schemas/config.schema.yaml").read_text())
 CONFIG = yaml.safe_load((ROOT / "config.yaml").read_text())
 STAGES = {"voxelize": VoxelizeConfig, "simulate": SimConfig, "project_blendshapes": ProjectConfig,
-          "pretrain_mapping": MappingConfig}
+          "pretrain_mapping": MappingConfig, "synth": SynthConfig, "train_actuation": TrainConfig,
+          "infer": InferConfig}  # fmt: skip
 
 
 def test_default_config_is_valid():
@@ -40,10 +44,12 @@ def test_schema_lists_exactly_the_dataclass_fields_with_their_defaults(stage):
 @pytest.mark.parametrize(
     "patch",
     [{"voxelize": {"spacing_mm": 0}}, {"voxelize": {"spacing_mm": 2, "bogus": 1}}, {"simulate": {"anderson": -1}},
-     {"simulate": {"backend": "lu"}}, {"unknown_stage": {}}, {"simulate": {"max_iter": 2.5}}],
+     {"simulate": {"backend": "lu"}}, {"unknown_stage": {}}, {"simulate": {"max_iter": 2.5}},
+     {"train_actuation": {"network": {"lipschitz": True}}}, {"experiments": {"variants": ["CSX"]}},
+     {"train_actuation": {"simulate": {"rtol": -1}}}, {"infer": {"contact": {"dhat_mm": 0}}}],
 )  # fmt: skip
 def test_bad_values_are_refused(patch):
-    cfg = {k: dict(v) for k, v in CONFIG.items()}
+    cfg = {k: dict(v) if isinstance(v, dict) else v for k, v in CONFIG.items()}
     for k, v in patch.items():
         cfg.setdefault(k, {}).update(v)
     with pytest.raises(jsonschema.ValidationError):

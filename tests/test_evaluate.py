@@ -19,7 +19,7 @@ def test_saved_model_reconstructs_like_the_trainer(tmp_path):
     torch.save(tr.model.state_dict(), tmp_path / "m.pt")
     (tmp_path / "m.json").write_text(json.dumps(tr.meta()))
     ev = load_model(tmp_path / "m.pt", tmp_path / "m.json", ids)
-    faces = reconstruct(ev, 1, ids[1].weights)
+    faces = reconstruct(ev, 1, ids[1].weights, batch=2)  # several batches: the warm start crosses them
     with torch.no_grad():
         ref, _, _ = tr.predict(1, torch.arange(5), warm=False)
     assert np.abs(faces - ref.numpy()).max() < 1e-4

@@ -52,7 +52,7 @@ def reconstruct(trainer: Trainer, k: int, weights: np.ndarray, batch: int = 8) -
     for s in range(0, T, batch):
         frames = torch.arange(s, min(T, s + batch))
         if p.cache is not None and s > 0:  # warm start every frame of the batch from the last solved frame
-            p.cache[frames] = p.cache[s - 1]
+            p.cache[frames] = p.cache[s - 1].clone()
         face, _, _ = trainer.predict(k, frames, weights=torch.as_tensor(weights[frames.numpy()]))
         out.append(face.cpu().numpy())
     return np.concatenate(out)

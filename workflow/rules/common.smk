@@ -1,15 +1,27 @@
 # Helpers for every rule: the config is validated here first; no rules are defined in this file.
 import json
 import os
+import sys
 
 from snakemake.utils import validate
 
-
 validate(config, workflow.source_path("../schemas/config.schema.yaml"))
+
+
+envvars:
+    "PATH",
+
 
 # numpy/scipy single-threaded inside each job (multithreaded BLAS is erratic on small VMs);
 # Snakemake runs jobs side by side instead. pyvista renders off-screen through EGL.
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault(
+    "OMP_NUM_THREADS", "1"
+)  # torch: one thread per job unless a rule asks for more
+# the stage commands live beside the Python running Snakemake (e.g. .venv/bin), activated or not
+os.environ["PATH"] = (
+    os.path.dirname(sys.executable) + os.pathsep + os.environ.get("PATH", "")
+)
 os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
 
 TRAIN_IDENTITIES = list(config["synth"]["identities"]["train"])
@@ -24,3 +36,101 @@ wildcard_constraints:
 def stage_json(stage):
     """A stage's config section as one JSON string: changing it reruns exactly that stage and what follows."""
     return json.dumps(config.get(stage, {}), sort_keys=True, separators=(",", ":"))
+
+
+# ---------------------------------------------------------------- models (train.smk, evaluate.smk)
+SINGLE_VARIANTS = ("single", "yang2022")
+# identities that get their own single-identity models (the paper's three test identities)
+SINGLE_IDENTITIES = (
+    config["experiments"].get("single_identities") or TRAIN_IDENTITIES[:3]
+)
+PER_IDENTITY_INPUTS = (
+    "hexmesh",
+    "embedding",
+    "capture",
+    "meta",
+    "weights",
+    "mapping",
+    "mapping_meta",
+)
+
+
+def model_names(variants):
+    """Trained model names: multi-identity variants as they are, single-identity ones once per identity."""
+    names = []
+    for v in variants:
+        names += (
+            [f"{v}-{i}" for i in SINGLE_IDENTITIES] if v in SINGLE_VARIANTS else [v]
+        )
+    return names
+
+
+def model_identities(model):
+    variant, _, identity = model.partition("-")
+    return [identity] if variant in SINGLE_VARIANTS else TRAIN_IDENTITIES
+
+
+def identity_inputs(identity):
+    """The stage outputs one identity brings to training and evaluation, by CLI option name."""
+    return {
+        "hexmesh": expand(rules.voxelize.output.hexmesh, identity=identity)[0],
+        "embedding": expand(rules.voxelize.output.embedding, identity=identity)[0],
+        "capture": expand(rules.synth.output.train, identity=identity)[0],
+        "test": expand(rules.synth.output.test, identity=identity)[0],
+        "meta": expand(rules.synth.output.meta, identity=identity)[0],
+        "weights": expand(rules.project_blendshapes.output.weights, identity=identity)[
+            0
+        ],
+        "mapping": expand(rules.pretrain_mapping.output.model, identity=identity)[0],
+        "mapping_meta": expand(rules.pretrain_mapping.output.meta, identity=identity)[
+            0
+        ],
+    }
+
+
+def train_inputs(wildcards):
+    ids = model_identities(wildcards.model)
+    return {k: [identity_inputs(i)[k] for i in ids] for k in PER_IDENTITY_INPUTS}
+
+
+def train_json(model):
+    variant = model.partition("-")[0]
+    return json.dumps(
+        {**config["train_actuation"], "variant": variant},
+        sort_keys=True,
+        separators=(",", ":"),
+    )
+
+
+def per_identity_args(inputs, identities, keys=PER_IDENTITY_INPUTS):
+    """'--identity a --hexmesh ... --identity b ...' from the named input lists of a rule."""
+    args = []
+    for n, ident in enumerate(identities):
+        args += ["--identity", ident]
+        args += [f"--{k.replace('_', '-')} {inputs[k][n]}" for k in keys]
+    return " ".join(args)
+
+
+def table_models(table):
+    return model_names(
+        config["experiments"]["variants" if table == "main" else "table1"]
+    )
+
+
+def evaluate_inputs(table):
+    models = table_models(table)
+    files = {
+        k: [identity_inputs(i)[k] for i in TRAIN_IDENTITIES]
+        for k in PER_IDENTITY_INPUTS + ("test",)
+    }
+    files["models"] = expand(rules.train_actuation.output.model, model=models)
+    files["model_metas"] = expand(rules.train_actuation.output.meta, model=models)
+    return files
+
+
+def evaluate_args(inputs, table):
+    models = table_models(table)
+    args = per_identity_args(inputs, TRAIN_IDENTITIES, PER_IDENTITY_INPUTS + ("test",))
+    for name, model, meta in zip(models, inputs["models"], inputs["model_metas"]):
+        args += f" --model {name}={model} --model-meta {meta}"
+    return args

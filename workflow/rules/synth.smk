@@ -15,16 +15,18 @@ rule synth:
         test="results/{identity}/capture/test.npz",
         contact_sheet="results/{identity}/capture/contact_sheet.png",
         truth=directory("results/{identity}/truth"),
-    params:
-        config=stage_json("synth"),
-        capture=lambda wildcards, output: os.path.dirname(output.face),
     log:
         "logs/synth/{identity}.log",
     benchmark:
         "benchmarks/synth/{identity}.tsv"
+    conda:
+        "../envs/physface.yaml"
     resources:
         mem_mb=4000,
         runtime=30,
+    params:
+        config=stage_json("synth"),
+        capture=lambda wildcards, output: os.path.dirname(output.face),
     shell:
         "physface synth --identity {wildcards.identity} --config '{params.config}'"
         " --out-capture {params.capture} --out-truth {output.truth} --no-progress 2> {log}"

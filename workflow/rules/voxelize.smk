@@ -13,15 +13,17 @@ rule voxelize:
         embedding="results/{identity}/voxelize/embedding.npz",
         vtu="results/{identity}/voxelize/lattice.vtu",
         report="results/{identity}/voxelize/report.json",
-    params:
-        config=stage_json("voxelize"),
     log:
         "logs/voxelize/{identity}.log",
     benchmark:
         "benchmarks/voxelize/{identity}.tsv"
+    conda:
+        "../envs/physface.yaml"
     resources:
         mem_mb=4000,
         runtime=20,
+    params:
+        config=stage_json("voxelize"),
     shell:
         "physface voxelize --face {input.face} --skull {input.skull} --mandible {input.mandible}"
         " --config '{params.config}' --out-hexmesh {output.hexmesh} --out-embedding {output.embedding}"

@@ -409,3 +409,151 @@ properties:
         description: 'Render the K expressions to capture/contact_sheet.png (false: a 1x1 placeholder image).'
         type: boolean
         default: true
+  seed:
+    description: Seed of the learned stages (mapping pretraining, actuation training, evaluation).
+    type: integer
+    default: 0
+  experiments:
+    description: Which trained models the DAG builds.
+    type: object
+    additionalProperties: false
+    properties:
+      variants:
+        description: Models trained and evaluated by the default target (snakemake / rule all).
+        type: array
+        items: {enum: [N, CS, CSL, CSW, CSWL, displacement, single, yang2022]}
+        default: [CSWL]
+      table1:
+        description: Models trained and evaluated by `snakemake table1` (the paper's Table 1).
+        type: array
+        items: {enum: [N, CS, CSL, CSW, CSWL, displacement, single, yang2022]}
+        default: [N, CS, CSL, CSW, CSWL, displacement, single, yang2022]
+      single_identities:
+        description: Training identities that get their own single-identity models (empty - the first three).
+        type: array
+        items: {type: string}
+        default: []
+  train_actuation:
+    description: Multi-identity actuation training (physface train-actuation; TrainConfig).
+    type: object
+    additionalProperties: false
+    properties:
+      variant:
+        description: Table 1 variant; set per model by the DAG (experiments), not here.
+        enum: [N, CS, CSL, CSW, CSWL, displacement, single, yang2022]
+        default: CSWL
+      steps:
+        description: Optimizer steps.
+        type: integer
+        minimum: 0
+        default: 1000
+      lr:
+        description: Adam learning rate at the start (cosine decay to lr_final).
+        type: number
+        exclusiveMinimum: 0
+        default: 1.0e-3
+      lr_final:
+        description: Learning rate at the last step.
+        type: number
+        exclusiveMinimum: 0
+        default: 1.0e-4
+      identities_per_step:
+        description: Identities in one step's batch.
+        type: integer
+        minimum: 1
+        default: 2
+      frames_per_identity:
+        description: Frames per identity in one step's batch.
+        type: integer
+        minimum: 1
+        default: 4
+      w_normal:
+        description: Weight of the normal term of Eq. 4 (positions have weight 1).
+        type: number
+        minimum: 0
+        default: 1.0
+      w_act:
+        description: lambda_act of Eq. 7 (the actuation regularizer of Eq. 5).
+        type: number
+        minimum: 0
+        default: 0.01
+      w_lip:
+        description: lambda_lip of Eq. 7 (the Lipschitz term of Eq. 6; Lipschitz variants only).
+        type: number
+        minimum: 0
+        default: 1.0e-6
+      w_jaw:
+        description: Weight of the jaw supervision, the Frobenius distance of the jaw transform to the tracked mandible.
+        type: number
+        minimum: 0
+        default: 1.0
+      act_samples:
+        description: N_a, Gauss points sampled per frame for the actuation regularizer.
+        type: integer
+        minimum: 1
+        default: 2048
+      displacement_scale_mm:
+        description: Displacement variant only, network output times this is the face displacement [mm].
+        type: number
+        exclusiveMinimum: 0
+        default: 10.0
+      checkpoint_every:
+        description: Steps between checkpoints (a killed run resumes from the last one).
+        type: integer
+        minimum: 1
+        default: 50
+      log_every:
+        description: Steps between loss lines in the log.
+        type: integer
+        minimum: 1
+        default: 10
+      seed:
+        description: Seed of initialization and frame sampling; the DAG passes the top-level seed.
+        type: integer
+        default: 0
+      network:
+        description: Sizes of the constraint generator (NetworkConfig); K, Lipschitz and SIREN-everywhere follow from the data and the variant.
+        type: object
+        additionalProperties: false
+        default: {}
+        properties:
+          style_dim: {description: "Size of each identity's learned style code.", type: integer, minimum: 1, default: 16}
+          code_width: {description: "Width of the expression and style MLPs.", type: integer, minimum: 1, default: 64}
+          width: {description: "Hidden width of the actuation network N_A.", type: integer, minimum: 1, default: 128}
+          depth: {description: "Hidden layers of N_A (the first one SIREN).", type: integer, minimum: 1, default: 4}
+          omega0: {description: "SIREN frequency of the first layer.", type: number, exclusiveMinimum: 0, default: 30.0}
+          input_scale_mm: {description: "Canonical coordinates are divided by this before N_A [mm].", type: number, exclusiveMinimum: 0, default: 100.0}
+      simulate:
+        description: Simulator settings while training (SimConfig fields, as the simulate section).
+        $ref: "#/properties/simulate"
+        default: {}
+  infer:
+    description: Inference with contact and effects (physface infer; InferConfig).
+    type: object
+    additionalProperties: false
+    properties:
+      batch:
+        description: Frames solved together without contact.
+        type: integer
+        minimum: 1
+        default: 8
+      contact:
+        description: IPC settings (ContactConfig); null for the defaults.
+        type: [object, "null"]
+        additionalProperties: false
+        default: null
+        properties:
+          dhat_mm: {description: "Barrier activation distance [mm].", type: number, exclusiveMinimum: 0, default: 0.2}
+          barrier_stiffness: {description: "Fixed barrier stiffness (null - adaptive as ipctk provides it).", type: [number, "null"], default: null}
+          rtol: {description: "Stop when the total gradient is below rtol times the rest gradient.", type: number, exclusiveMinimum: 0, default: 1.0e-5}
+          max_iter: {description: "Newton iteration cap per frame.", type: integer, minimum: 1, default: 100}
+          max_step_mm: {description: "Largest node displacement of one iteration [mm].", type: number, exclusiveMinimum: 0, default: 1.0}
+          cg_max_iter: {description: "Conjugate-gradient cap per Newton direction.", type: integer, minimum: 1, default: 200}
+          friction: {description: "Lip friction coefficient mu (0 - frictionless).", type: number, minimum: 0, default: 0.0}
+          friction_eps_mm: {description: "Sliding below this displacement per frame counts as sticking [mm].", type: number, exclusiveMinimum: 0, default: 1.0e-3}
+      paralysis_strength:
+        description: Blend of the actuation towards identity inside the paralysis region (1 = fully paralysed).
+        type: number
+        minimum: 0
+        maximum: 1
+        default: 1.0

@@ -1,0 +1,64 @@
+"""The tiny DAG end to end: synthetic identities -> voxelize -> projection, mapping -> every Table 1 variant ->
+evaluation, with Snakemake in a temporary directory; then the outputs hold real values."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+SNAKEMAKE = shutil.which("snakemake", path=os.path.dirname(sys.executable)) or shutil.which("snakemake")
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    if SNAKEMAKE is None:
+        pytest.skip("snakemake is not installed")
+    work = tmp_path_factory.mktemp("dag")
+    cmd = [SNAKEMAKE, "--snakefile", str(ROOT / "Snakefile"), "--configfile", str(ROOT / "tests/e2e/config.yaml"),
+           "--directory", str(work), "--cores", "2", "all", "table1"]  # fmt: skip
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=1500)
+    if proc.returncode != 0:
+        logs = "\n".join(f"--- {p}\n{p.read_text()[-2000:]}" for p in sorted(work.glob("logs/*/*.log")))
+        pytest.fail(f"snakemake failed:\n{proc.stderr[-4000:]}\n{logs}")
+    return work
+
+
+def test_every_identity_has_its_capture_lattice_weights_and_mapping(run):
+    for ident in ("id0", "id1", "id2", "id3"):
+        rep = json.loads((run / f"results/{ident}/voxelize/report.json").read_text())
+        assert 50 < rep["n_hexes"] < 3000
+        w = np.load(run / f"results/{ident}/project_blendshapes/weights.npz")
+        assert w["train_weights"].shape[1] == 20 and w["train_weights"].min() >= 0 and w["train_weights"].max() <= 1
+        m = json.loads((run / f"results/{ident}/pretrain_mapping/mapping_report.json").read_text())
+        assert m["fold_fraction"] == 0.0
+
+
+def test_table1_has_every_variant_and_the_rig(run):
+    rows = {
+        r["method"]: float(r["vertex_error_mm"])
+        for r in csv.DictReader(open(run / "results/all/evaluate/table1/table1.csv"))
+    }
+    expect = {"Linear Blendshape Rig", "N", "CS", "CSL", "CSW", "CSWL", "displacement", "single-id0", "yang2022-id0"}
+    assert set(rows) == expect
+    assert all(np.isfinite(v) and 0 < v < 20 for v in rows.values())
+    scores = json.loads((run / "results/all/evaluate/table1/disentanglement.json").read_text())
+    assert 0 <= scores["CSWL"]["knn_accuracy"] <= 1
+    assert (run / "results/all/evaluate/main/tsne.png").stat().st_size > 1000
+
+
+def test_training_logs_and_a_rerun_has_nothing_to_do(run):
+    log = json.loads((run / "results/all/train_actuation/CSWL/train_log.json").read_text())
+    assert len(log) == 3 and all(r["pd_iterations"] > 0 for r in log)
+    proc = subprocess.run([SNAKEMAKE, "--snakefile", str(ROOT / "Snakefile"), "--configfile",
+                           str(ROOT / "tests/e2e/config.yaml"), "--directory", str(run), "-n", "all", "table1"],
+                          capture_output=True, text=True)  # fmt: skip
+    assert "Nothing to be done" in proc.stdout + proc.stderr

@@ -1,0 +1,37 @@
+# Actuation training (paper 4.2-4.5): one cross-identity stage per model.
+# Needs: per training identity its lattice, embedding, train capture, meta, blendweights and mapping.
+# Makes: results/all/train_actuation/{model}/{model.pt, model.json, train_log.json}; a checkpoint.pt beside them
+#        that a rerun resumes from. {model} is a variant (N, CS, CSL, CSW, CSWL, displacement) or, for the
+#        single-identity variants, "<variant>-<identity>" (single-id0, yang2022-id0, ...).
+
+
+rule train_actuation:
+    input:
+        unpack(train_inputs),
+    output:
+        model="results/all/train_actuation/{model}/model.pt",
+        meta="results/all/train_actuation/{model}/model.json",
+        log_json="results/all/train_actuation/{model}/train_log.json",
+    log:
+        "logs/train_actuation/{model}.log",
+    benchmark:
+        "benchmarks/train_actuation/{model}.tsv"
+    conda:
+        "../envs/physface.yaml"
+    threads: 2
+    resources:
+        mem_mb=8000,
+        runtime=120,
+    params:
+        config=lambda wildcards: train_json(wildcards.model),
+        identities=lambda wildcards, input: per_identity_args(
+            input, model_identities(wildcards.model)
+        ),
+        checkpoint=lambda wildcards, output: os.path.join(
+            os.path.dirname(output.model), "checkpoint.pt"
+        ),
+        seed=config["seed"],
+    shell:
+        "physface train-actuation {params.identities} --config '{params.config}' --seed {params.seed}"
+        " --threads {threads} --out-model {output.model} --out-meta {output.meta} --out-log {output.log_json}"
+        " --checkpoint {params.checkpoint} --no-progress 2> {log}"
