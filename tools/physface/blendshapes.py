@@ -24,10 +24,11 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from .config import build_config
 from .io import InputError
 
 log = logging.getLogger("physface.blendshapes")
@@ -56,14 +57,7 @@ class ProjectConfig:
     @classmethod
     def from_dict(cls, values: dict | None) -> ProjectConfig:
         """Build from a mapping of field names (a stage's JSON); unknown keys are refused with ValueError."""
-        values = dict(values or {})
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(values) - known)
-        if unknown:
-            raise ValueError(
-                f"unknown project_blendshapes setting(s) {', '.join(unknown)}; known: {', '.join(sorted(known))}"
-            )
-        return cls(**values)
+        return build_config(cls, values, "project_blendshapes")
 
 
 @dataclass

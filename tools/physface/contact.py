@@ -17,12 +17,13 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
 import torch
 
+from .config import build_config
 from .sim import ConvergenceError, Equilibrium, ShapeTargetingSim
 
 log = logging.getLogger("physface.contact")
@@ -51,12 +52,7 @@ class ContactConfig:
 
     @classmethod
     def from_dict(cls, d: dict | None) -> ContactConfig:
-        d = dict(d or {})
-        names = {f.name for f in fields(cls)}
-        unknown = sorted(set(d) - names)
-        if unknown:
-            raise ValueError(f"unknown contact setting(s) {unknown}; known: {sorted(names)}")
-        cfg = cls(**d)
+        cfg = build_config(cls, d, "contact")
         if not cfg.dhat_mm > 0 or not cfg.max_step_mm > 0 or cfg.max_iter < 1:
             raise ValueError("dhat_mm and max_step_mm must be positive and max_iter >= 1")
         return cfg

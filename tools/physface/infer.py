@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
@@ -20,6 +20,7 @@ import torch
 from scipy.spatial import cKDTree
 from tqdm.auto import tqdm
 
+from .config import build_config
 from .contact import ContactConfig, ContactSolver
 from .train import Trainer
 
@@ -41,12 +42,7 @@ class InferConfig:
 
     @classmethod
     def from_dict(cls, d: dict | None) -> InferConfig:
-        d = dict(d or {})
-        names = {f.name for f in fields(cls)}
-        unknown = sorted(set(d) - names)
-        if unknown:
-            raise ValueError(f"unknown infer setting(s) {unknown}; known: {sorted(names)}")
-        cfg = cls(**d)
+        cfg = build_config(cls, d, "infer")
         ContactConfig.from_dict(cfg.contact)
         if not 0.0 <= cfg.paralysis_strength <= 1.0 or cfg.batch < 1:
             raise ValueError("paralysis_strength must lie in [0, 1] and batch be >= 1")

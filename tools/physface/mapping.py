@@ -29,12 +29,13 @@ import json
 import logging
 import math
 import time
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass
 
 import numpy as np
 import torch
 from torch import nn
 
+from .config import build_config
 from .io import InputError, check_surface
 
 log = logging.getLogger("physface.mapping")
@@ -97,14 +98,7 @@ class MappingConfig:
     @classmethod
     def from_dict(cls, values: dict | None) -> MappingConfig:
         """Build from a mapping of field names (a stage's JSON); unknown keys are refused with ValueError."""
-        values = dict(values or {})
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(values) - known)
-        if unknown:
-            raise ValueError(
-                f"unknown pretrain_mapping setting(s) {', '.join(unknown)}; known: {', '.join(sorted(known))}"
-            )
-        return cls(**values)
+        return build_config(cls, values, "pretrain_mapping")
 
 
 class MappingMLP(nn.Module):

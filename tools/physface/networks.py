@@ -15,12 +15,13 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
 import torch
 from torch import nn
 from torch.nn import functional as F_
 
+from .config import build_config
 from .layer import sym_from6
 
 
@@ -49,12 +50,7 @@ class NetworkConfig:
 
     @classmethod
     def from_dict(cls, d: dict | None) -> NetworkConfig:
-        d = dict(d or {})
-        names = {f.name for f in fields(cls)}
-        unknown = sorted(set(d) - names)
-        if unknown:
-            raise ValueError(f"unknown network setting(s) {unknown}; known: {sorted(names)}")
-        return cls(**d)
+        return build_config(cls, d, "network")
 
 
 class LipschitzLinear(nn.Module):

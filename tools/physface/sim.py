@@ -27,13 +27,14 @@ from __future__ import annotations
 import logging
 import time
 import warnings
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.sparse as sp
 import torch
 
 from . import polar as pol
+from .config import build_config
 from .lattice import HexMesh, gauss_gradients
 from .linsolve import Factor
 
@@ -77,12 +78,7 @@ class SimConfig:
 
     @classmethod
     def from_dict(cls, d: dict | None) -> SimConfig:
-        d = dict(d or {})
-        names = {f.name for f in fields(cls)}
-        unknown = sorted(set(d) - names)
-        if unknown:
-            raise ValueError(f"unknown simulator setting(s) {unknown}; known: {sorted(names)}")
-        return cls(**d)
+        return build_config(cls, d, "simulate")
 
 
 @dataclass

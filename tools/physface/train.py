@@ -18,12 +18,13 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import asdict, dataclass, field, fields, replace
+from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 import scipy.sparse as sp
 import torch
 
+from .config import build_config
 from .layer import LayerStats, simulate
 from .networks import ConstraintGenerator, NetworkConfig, jaw_to_identity
 from .polar import polar_rotation
@@ -86,12 +87,7 @@ class TrainConfig:
 
     @classmethod
     def from_dict(cls, d: dict | None) -> TrainConfig:
-        d = dict(d or {})
-        names = {f.name for f in fields(cls)}
-        unknown = sorted(set(d) - names)
-        if unknown:
-            raise ValueError(f"unknown train_actuation setting(s) {unknown}; known: {sorted(names)}")
-        cfg = cls(**d)
+        cfg = build_config(cls, d, "train_actuation")
         if cfg.variant not in VARIANTS:
             raise ValueError(f"unknown variant {cfg.variant!r}; expected one of {sorted(VARIANTS)}")
         if cfg.steps < 0 or cfg.identities_per_step < 1 or cfg.frames_per_identity < 1:

@@ -28,12 +28,13 @@ from __future__ import annotations
 import itertools
 import logging
 import time
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field
 
 import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
+from .config import build_config
 from .embedding import Embedding, SurfaceEmbedding
 from .io import InputError, atomic_path, check_surface
 from .lattice import VTK_CORNERS, HexMesh, trilinear_weights
@@ -80,13 +81,9 @@ class VoxelizeConfig:
     @classmethod
     def from_dict(cls, values: dict) -> VoxelizeConfig:
         """Build from a mapping of field names (a stage's JSON); unknown keys are refused with ValueError."""
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(values) - known)
-        if unknown:
-            raise ValueError(f"unknown voxelize setting(s) {', '.join(unknown)}; known: {', '.join(sorted(known))}")
-        if "spacing_mm" not in values:
+        if "spacing_mm" not in (values or {}):
             raise ValueError("spacing_mm is required")
-        return cls(**values)
+        return build_config(cls, values, "voxelize")
 
 
 @dataclass

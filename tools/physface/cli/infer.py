@@ -9,7 +9,7 @@ from pathlib import Path
 import click
 import numpy as np
 
-from .options import common_options
+from .options import common_options, config_option
 
 log = logging.getLogger("physface.infer")
 
@@ -61,12 +61,12 @@ def command(model, model_meta, identity, hexmesh, embedding, meta, mapping, mapp
     from ..train import Trainer
 
     try:
-        values = json.loads(config_json) if config_json else {}
+        values = config_option(config_json)
         if friction is not None:
             values["contact"] = {**(values.get("contact") or {}), "friction": friction}
         cfg = InferConfig.from_dict(values)
         blend = parse_style(style)
-    except (json.JSONDecodeError, ValueError, TypeError) as exc:
+    except (ValueError, TypeError) as exc:
         raise click.BadParameter(str(exc), param_hint="--config/--style") from exc
     K = json.loads(Path(model_meta).read_text())["network"]["n_expressions"]
     target, lip_mask, _ = load_target(identity, hexmesh, embedding, meta, mapping, mapping_meta, K)

@@ -56,3 +56,18 @@ def check_device(device: str) -> None:
         raise click.BadParameter(f"unknown device {device!r}", param_hint="--device") from exc
     if dev.type == "cuda" and not torch.cuda.is_available():
         raise click.BadParameter("CUDA requested but torch sees no GPU on this machine", param_hint="--device")
+
+
+def config_option(text: str | None, param_hint: str = "--config") -> dict:
+    """The JSON object given to a ``--config`` option ({} when absent); BadParameter unless it is an object."""
+    import json
+
+    if not text:
+        return {}
+    try:
+        values = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise click.BadParameter(f"not valid JSON ({exc})", param_hint=param_hint) from exc
+    if not isinstance(values, dict):
+        raise click.BadParameter("expected a JSON object of the stage's settings", param_hint=param_hint)
+    return values

@@ -8,7 +8,7 @@ from contextlib import ExitStack
 
 import click
 
-from .options import common_options
+from .options import common_options, config_option
 
 log = logging.getLogger("physface.pretrain_mapping")
 
@@ -50,8 +50,8 @@ def command(face, skull, mandible, template, out_model, out_meta, out_report, co
     from ..mapping import BONES, MappingConfig, fit_mapping
 
     try:
-        config = MappingConfig.from_dict(json.loads(config_json) if config_json else None)
-    except (json.JSONDecodeError, ValueError, TypeError) as exc:
+        config = MappingConfig.from_dict(config_option(config_json))
+    except (ValueError, TypeError) as exc:
         raise click.BadParameter(str(exc), param_hint="--config") from exc
 
     paths = {"face": face, "skull": skull, "mandible": mandible, "template": template}

@@ -8,7 +8,7 @@ from contextlib import ExitStack
 
 import click
 
-from .options import common_options
+from .options import common_options, config_option
 
 log = logging.getLogger("physface.project_blendshapes")
 
@@ -50,8 +50,8 @@ def command(face, expressions, train, test, meta, out_weights, out_report, confi
     from ..io import atomic_path, load_npz, save_npz
 
     try:
-        config = ProjectConfig.from_dict(json.loads(config_json) if config_json else None)
-    except (json.JSONDecodeError, ValueError, TypeError) as exc:
+        config = ProjectConfig.from_dict(config_option(config_json))
+    except (ValueError, TypeError) as exc:
         raise click.BadParameter(str(exc), param_hint="--config") from exc
 
     paths = {"face": face, "expressions": expressions, "train": train, "test": test, "meta": meta}

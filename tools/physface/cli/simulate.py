@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
-import json
 import logging
 
 import click
 
-from .options import common_options
+from .options import common_options, config_option
 
 log = logging.getLogger("physface.simulate")
 
@@ -55,8 +54,8 @@ def command(hexmesh, embedding, actuation, jaw, fixed, out, config_json, batch, 
     from ..simulate import SimulationInputs, run_simulation
 
     try:
-        cfg = SimConfig.from_dict(json.loads(config_json) if config_json else None)
-    except (json.JSONDecodeError, ValueError, TypeError) as exc:
+        cfg = SimConfig.from_dict(config_option(config_json))
+    except (ValueError, TypeError) as exc:
         raise click.BadParameter(str(exc), param_hint="--config") from exc
     if batch < 1:
         raise click.BadParameter("must be at least 1", param_hint="--batch")

@@ -38,7 +38,7 @@ def command(identity, config_json, out_capture, out_truth, device, seed, progres
 
     from ..synth import SynthConfig, generate_identity
 
-    torch.set_num_threads(min(2, torch.get_num_threads()))
+    torch.set_num_threads(1)  # one job per core (the rule asks for one thread)
     values = {}
     if config_json:
         try:

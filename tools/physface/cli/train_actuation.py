@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
-import json
 import logging
 
 import click
 
-from .options import common_options
+from .options import common_options, config_option
 
 log = logging.getLogger("physface.train")
 
@@ -78,8 +77,8 @@ def command(identities, hexmesh, embedding, capture, meta, weights, mapping, map
             raise click.BadParameter(f"given {len(vals)} times for {len(identities)} identities",
                                      param_hint="--" + key.replace("_", "-"))  # fmt: skip
     try:
-        cfg = TrainConfig.from_dict({**(json.loads(config_json) if config_json else {}), "seed": seed})
-    except (json.JSONDecodeError, ValueError, TypeError) as exc:
+        cfg = TrainConfig.from_dict({**config_option(config_json), "seed": seed})
+    except (ValueError, TypeError) as exc:
         raise click.BadParameter(str(exc), param_hint="--config") from exc
     data = [load_identity(name, **{k: v[i] for k, v in lists.items()}) for i, name in enumerate(identities)]
     run_training(data, cfg, device=device, out_model=out_model, out_meta=out_meta, out_log=out_log,

@@ -8,7 +8,7 @@ from dataclasses import asdict
 
 import click
 
-from .options import common_options
+from .options import common_options, config_option
 
 
 @click.command("voxelize")
@@ -66,14 +66,7 @@ def command(
     from ..io import load_surface
     from ..voxelize import VoxelizeConfig, voxelize, write_vtu
 
-    values = {}
-    if config_json:
-        try:
-            values = json.loads(config_json)
-        except json.JSONDecodeError as exc:
-            raise click.BadParameter(f"not valid JSON ({exc})", param_hint="--config") from exc
-        if not isinstance(values, dict):
-            raise click.BadParameter("expected a JSON object of VoxelizeConfig fields", param_hint="--config")
+    values = config_option(config_json)
     for key, val in (
         ("spacing_mm", spacing_mm),
         ("subsamples", subsamples),
