@@ -58,7 +58,7 @@ synth:
   n_test_frames: 100              # held-out performance frames per identity
   sequence_frames: 100            # frames per performance sequence
   fps: 30.0                       # frame rate of the performances [1/s]
-  events_per_second: 2.0          # expression events (smooth bumps) per second
+  events_per_second: 5.0          # expression events (smooth bumps, peak 0.6-1) per second: several overlap
   event_seconds: 1.0              # mean duration of an event [s]
   noise_mm: 0.05                  # Gaussian capture noise per coordinate [mm]
   interpenetration_fraction: 0.05 # fraction of performance frames with the lower lip pushed into the upper
@@ -67,22 +67,23 @@ synth:
   bone_vertices: 800              # template skull / mandible size (vertices each)
   lip_gap_mm: 0.7                 # mouth slit at rest [mm] (below sim_spacing_mm)
   contour_grid_mm: 1.5            # contour grid of the template surfaces [mm]
-  sim_spacing_mm: 6.0             # lattice of the ground-truth simulation [mm] (~3k hexes)
+  sim_spacing_mm: 6.5             # lattice of the ground-truth simulation [mm] (~2.4-3.2k hexes)
   voxel_subsamples: 4             # voxelization samples per cell and axis
   rtol: 1.0e-6                    # forward stop of the ground-truth solves
   max_iter: 2000                  # iteration cap of the ground-truth solves
   anderson: 10                    # Anderson history of the ground-truth solves
   attachment_weight: 100.0        # bone attachment stiffness (as simulate.attachment_weight)
-  batch: 4                        # frames solved together
+  batch: 2                        # frames solved together (warm start extrapolated from the previous ones)
   identity_scale: 1.0             # amplitude of the identity deformations
   style_strength: 1.0             # amplitude of the per-identity style perturbations
-  activation_max: 0.6             # saturation of muscle activations
+  activation_max: 1.0             # saturation of muscle activations
   jaw_angle_max: 0.3              # saturation of the jaw opening [rad]
   protrusion_max_mm: 3.0          # saturation of the jaw protrusion [mm]
-  muscle_radius_mm: 6.0           # muscle tube radius [mm]
+  muscle_radius_mm: 9.0           # muscle tube radius [mm]
   muscle_depth_mm: 4.0            # muscle depth under the skin [mm]
   transfer_pairs: [[id0, id1], [id1, id0]]  # [target, source]: target geometry, source style
   retarget_pairs: [[id0, id1], [id1, id0]]  # [target, source]: target geometry+style, source blendweights
+  pair_frames: 50                 # transfer/retarget truth on the first 50 test frames
   contact_sheet: true             # render capture/contact_sheet.png
 
 train_actuation:

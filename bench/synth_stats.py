@@ -73,9 +73,11 @@ def main():
             a, b = canon[names[i]], canon[names[j]]
             diff = np.linalg.norm(a - b, axis=2).mean(axis=1)  # (K,)
             mag = 0.5 * (np.linalg.norm(a, axis=2).mean(axis=1) + np.linalg.norm(b, axis=2).mean(axis=1))
-            pairs[f"{names[i]}-{names[j]}"] = {"style_diff_mm_mean": float(diff.mean()),
-                                               "expression_magnitude_mm_mean": float(mag.mean()),
-                                               "ratio_per_expression": (diff / np.maximum(mag, 1e-9)).round(2).tolist()}
+            pairs[f"{names[i]}-{names[j]}"] = {
+                "style_diff_mm_mean": float(diff.mean()),
+                "expression_magnitude_mm_mean": float(mag.mean()),
+                "ratio_per_expression": (diff / np.maximum(mag, 1e-9)).round(2).tolist(),
+            }
     print(json.dumps({"pairs": pairs}, indent=1))
 
 

@@ -21,7 +21,8 @@ torch.set_num_threads(min(2, torch.get_num_threads()))
 ROOT = Path(__file__).resolve().parents[1]
 TINY = {"n_train_frames": 4, "n_test_frames": 3, "sequence_frames": 2, "sim_spacing_mm": 12.0,
         "face_vertices": 1200, "bone_vertices": 400, "identities": {"train": ["id0", "id1"], "heldout": ["id2"]},
-        "transfer_pairs": [["id0", "id1"]], "retarget_pairs": [["id0", "id2"]], "fps": 10.0}  # fmt: skip
+        "transfer_pairs": [["id0", "id1"]], "retarget_pairs": [["id0", "id2"]], "fps": 10.0,
+        "pair_frames": 2}  # fmt: skip
 
 
 @pytest.fixture(scope="module")
@@ -137,8 +138,10 @@ def test_only_synth_and_evaluation_touch_truth():
     """No stage but the generator and the evaluation may reference an identity's truth/ folder."""
     pkg = ROOT / "tools" / "physface"
     pattern = re.compile(r"""['"]truth['"/]|truth/|truth_dir|out[-_]truth|/\s*['"]truth""")
-    allowed = lambda p: (p.parts[0] == "synth" or p.as_posix() == "cli/synth.py"  # noqa: E731
-                         or re.match(r"(eval|evaluate)(\.py|$)", p.parts[-1] if len(p.parts) == 1 else p.parts[0]))
+    def allowed(p):
+        name = p.parts[-1] if len(p.parts) == 1 else p.parts[0]
+        return p.parts[0] == "synth" or p.as_posix() == "cli/synth.py" or re.match(r"(eval|evaluate)(\.py|$)", name)
+
     offenders = []
     for path in pkg.rglob("*.py"):
         rel = path.relative_to(pkg)
@@ -224,8 +227,11 @@ def test_cli_writes_exactly_the_listed_files(tmp_path):
     diff = te["face"] - clean
     ok = ~tt["interpenetrated"]
     assert 0.0 < np.abs(diff[ok]).std() < 0.2
-    assert load_npz(tru / "transfer.npz")["face"].shape == (1, TINY["n_test_frames"], V, 3)
-    assert load_npz(tru / "retarget.npz")["sources"].tolist() == ["id2"]
+    # the pair truth covers the first pair_frames test frames (transfer: this identity's own test curves)
+    tf, rt = load_npz(tru / "transfer.npz"), load_npz(tru / "retarget.npz")
+    assert tf["face"].shape == (1, TINY["pair_frames"], V, 3)
+    assert np.array_equal(tf["blendweights"][0], tt["blendweights"][: TINY["pair_frames"]])
+    assert rt["sources"].tolist() == ["id2"] and rt["face"].shape == (1, TINY["pair_frames"], V, 3)
     from PIL import Image
 
     assert Image.open(cap / "contact_sheet.png").size[0] > 200

@@ -264,9 +264,10 @@ properties:
         default: 30.0
         exclusiveMinimum: 0
       events_per_second:
-        description: Expression events (smooth bumps of one blendweight) started per second of performance.
+        description: Expression events (smooth bumps of one blendweight, peak 0.6-1) started per second of performance
+          (several overlap at a time).
         type: number
-        default: 2.0
+        default: 5.0
         minimum: 0
       event_seconds:
         description: Mean duration of an expression event [s].
@@ -312,7 +313,7 @@ properties:
       sim_spacing_mm:
         description: Lattice spacing of the ground-truth simulation [mm].
         type: number
-        default: 6.0
+        default: 6.5
         exclusiveMinimum: 0
       voxel_subsamples:
         description: Samples per cell and axis of the ground-truth voxelization.
@@ -340,9 +341,9 @@ properties:
         default: 100.0
         exclusiveMinimum: 0
       batch:
-        description: Frames solved together (one warm start per batch).
+        description: Frames solved together (warm-started from the previous batch's solutions, extrapolated in time).
         type: integer
-        default: 4
+        default: 2
         minimum: 1
       identity_scale:
         description: 'Multiplies every amplitude of the identity deformations (0: all identities are the template).'
@@ -357,7 +358,7 @@ properties:
       activation_max:
         description: Saturation of the muscle activations, a = a_max tanh(u / a_max).
         type: number
-        default: 0.6
+        default: 1.0
         exclusiveMinimum: 0
       jaw_angle_max:
         description: Saturation of the jaw opening angle [rad].
@@ -372,7 +373,7 @@ properties:
       muscle_radius_mm:
         description: Radius of the muscles' Gaussian tube support [mm].
         type: number
-        default: 6.0
+        default: 9.0
         exclusiveMinimum: 0
       muscle_depth_mm:
         description: Depth of the muscle lines under the skin [mm].
@@ -405,6 +406,12 @@ properties:
           - id1
         - - id1
           - id0
+      pair_frames:
+        description: 'Test frames with transfer/retarget truth: the first min(pair_frames, n_test_frames) of the test
+          curves.'
+        type: integer
+        default: 50
+        minimum: 1
       contact_sheet:
         description: 'Render the K expressions to capture/contact_sheet.png (false: a 1x1 placeholder image).'
         type: boolean

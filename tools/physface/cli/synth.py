@@ -15,10 +15,18 @@ log = logging.getLogger("physface.synth")
 @click.command("synth")
 @click.option("--identity", required=True, help="Identity name, one of the config's identities (e.g. id0).")
 @click.option("--config", "config_json", default=None, help="The synth section (SynthConfig fields) as JSON.")
-@click.option("--out-capture", required=True, type=click.Path(file_okay=False),
-              help="Capture folder (results/{identity}/capture): the files of data_layout.md's capture format.")
-@click.option("--out-truth", required=True, type=click.Path(file_okay=False),
-              help="Ground-truth folder (results/{identity}/truth): read by evaluation only.")
+@click.option(
+    "--out-capture",
+    required=True,
+    type=click.Path(file_okay=False),
+    help="Capture folder (results/{identity}/capture): the files of data_layout.md's capture format.",
+)
+@click.option(
+    "--out-truth",
+    required=True,
+    type=click.Path(file_okay=False),
+    help="Ground-truth folder (results/{identity}/truth): read by evaluation only.",
+)
 @common_options
 def command(identity, config_json, out_capture, out_truth, device, seed, progress):
     """Generate one synthetic identity: neutral meshes, K expressions and performances, simulated.

@@ -4,15 +4,15 @@ Only this package and the evaluation stage may touch an identity's ``truth/`` fo
 """
 
 from .generate import (
-                       CAPTURE_FILES,
-                       TRUTH_FILES,
-                       SynthConfig,
-                       SynthOutput,
-                       generate_identity,
-                       identity_physics,
-                       sample_curves,  # fmt: skip
-                       sample_identity,
-                       sample_style,
+    CAPTURE_FILES,
+    TRUTH_FILES,
+    SynthConfig,
+    SynthOutput,
+    generate_identity,
+    identity_physics,
+    sample_curves,  # fmt: skip
+    sample_identity,
+    sample_style,
 )
 from .identity import IdentityParams, psi, psi_inverse, psi_jacobian
 from .template import Template, build_template

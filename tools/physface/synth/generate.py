@@ -11,7 +11,7 @@ Pipeline for identity ``name`` (everything deterministic in ``(seed, name)``):
    batched and warm-started from the previous batch; the face is the embedded surface of the solved nodes;
 5. capture noise (Gaussian, ``noise_mm``) and, on a few frames, the lower lip pushed up into the upper lip
    (``interpenetration_depth_mm``); the noise-free faces and every generating parameter go to ``truth/``,
-   plus style-transfer and retargeting truth for the configured pairs.
+   plus style-transfer and retargeting truth for the configured pairs (on the first ``pair_frames`` test frames).
 
 Output layout: data_layout.md ("The capture format"); the truth files are listed in :data:`TRUTH_FILES`.
 """
@@ -68,8 +68,9 @@ class SynthConfig:
     """Frames per performance sequence (the last sequence of a split may be shorter)."""
     fps: float = 30.0
     """Frame rate of the performance sequences [1/s]."""
-    events_per_second: float = 2.0
-    """Expression events (smooth bumps of one blendweight) started per second of performance."""
+    events_per_second: float = 5.0
+    """Expression events (smooth bumps of one blendweight, peak 0.6-1) started per second of performance (several
+    overlap at a time)."""
     event_seconds: float = 1.0
     """Mean duration of an expression event [s] (uniform in [0.5, 1.5] times this)."""
     noise_mm: float = 0.05
@@ -86,7 +87,7 @@ class SynthConfig:
     """Thickness of the mouth slit at rest [mm]; keep it below sim_spacing_mm."""
     contour_grid_mm: float = 1.5
     """Step of the grid the template surfaces are contoured on [mm] (the mouth band is refined in y)."""
-    sim_spacing_mm: float = 6.0
+    sim_spacing_mm: float = 6.5
     """Lattice spacing of the ground-truth simulation [mm]."""
     voxel_subsamples: int = 4
     """Samples per cell and axis of the ground-truth voxelization (VoxelizeConfig.subsamples)."""
@@ -98,19 +99,19 @@ class SynthConfig:
     """Anderson history of the ground-truth solves (SimConfig.anderson)."""
     attachment_weight: float = 100.0
     """Bone attachment stiffness of the ground-truth solves (SimConfig.attachment_weight)."""
-    batch: int = 4
-    """Frames solved together (one warm start per batch)."""
+    batch: int = 2
+    """Frames solved together (warm-started from the previous batch's solutions, extrapolated in time)."""
     identity_scale: float = 1.0
     """Multiplies every amplitude of the identity deformations (0: every identity is the template)."""
     style_strength: float = 1.0
     """Multiplies every per-identity style perturbation (0: every identity has the shared base style)."""
-    activation_max: float = 0.6
+    activation_max: float = 1.0
     """Saturation of the muscle activations (a = a_max tanh(u / a_max))."""
     jaw_angle_max: float = 0.3
     """Saturation of the jaw opening angle [rad]."""
     protrusion_max_mm: float = 3.0
     """Saturation of the jaw protrusion [mm]."""
-    muscle_radius_mm: float = 6.0
+    muscle_radius_mm: float = 9.0
     """Radius of the muscles' Gaussian tube support [mm]."""
     muscle_depth_mm: float = 4.0
     """Depth of the muscle lines under the skin [mm]."""
@@ -118,6 +119,8 @@ class SynthConfig:
     """[target, source] pairs: the target's geometry performing the source's style on the target's test curves."""
     retarget_pairs: list = field(default_factory=_default_pairs)
     """[target, source] pairs: the target's geometry and style driven by the source's test blendweights."""
+    pair_frames: int = 50
+    """Test frames with transfer/retarget truth: the first min(pair_frames, n_test_frames) of the test curves."""
     contact_sheet: bool = True
     """Render the K expressions to capture/contact_sheet.png (off-screen pyvista); false: a 1x1 placeholder."""
 
@@ -151,6 +154,7 @@ class SynthConfig:
         integer("max_iter", 1)
         integer("anderson", 0)
         integer("batch", 1)
+        integer("pair_frames", 1)
         number("fps", gt=0)
         number("events_per_second", lo=0)
         number("event_seconds", gt=0)
@@ -170,8 +174,9 @@ class SynthConfig:
         number("muscle_radius_mm", gt=0)
         number("muscle_depth_mm", lo=0)
         if not self.lip_gap_mm < self.sim_spacing_mm:
-            raise ValueError(f"lip_gap_mm ({self.lip_gap_mm}) must be smaller than sim_spacing_mm "
-                             f"({self.sim_spacing_mm})")
+            raise ValueError(
+                f"lip_gap_mm ({self.lip_gap_mm}) must be smaller than sim_spacing_mm ({self.sim_spacing_mm})"
+            )
         if not isinstance(self.contact_sheet, bool):
             raise ValueError(f"contact_sheet must be true or false, got {self.contact_sheet!r}")
         ids = self.identities
@@ -215,8 +220,9 @@ class SynthConfig:
                          attachment_weight=self.attachment_weight)  # fmt: skip
 
     def template(self) -> Template:
-        return build_template(self.face_vertices, self.bone_vertices, float(self.lip_gap_mm),
-                              float(self.contour_grid_mm))
+        return build_template(
+            self.face_vertices, self.bone_vertices, float(self.lip_gap_mm), float(self.contour_grid_mm)
+        )
 
 
 # ------------------------------------------------------------------------------------------ deterministic pieces
@@ -254,7 +260,7 @@ def sample_curves(config: SynthConfig, name: str, split: str) -> tuple[np.ndarra
             k = rng.integers(K)
             w = config.event_seconds * rng.uniform(0.5, 1.5)
             c = rng.uniform(-0.3 * w, dur + 0.3 * w)
-            amp = rng.uniform(0.3, 1.0)
+            amp = rng.uniform(0.6, 1.0)
             ph_ = np.clip((t - c) / w + 0.5, 0.0, 1.0)
             b[idx, k] += amp * 0.5 * (1.0 - np.cos(2 * np.pi * ph_))
     b[b < 1e-3] = 0.0  # the tails of the bumps: exactly inactive (see physics.ACTIVATION_EPS)
@@ -305,28 +311,37 @@ class IdentityPhysics:
         for s in np.unique(seq):
             idx = np.flatnonzero(seq == s)
             batches += [idx[i : i + self.batch] for i in range(0, len(idx), self.batch)]
-        prev_seq, prev, last = None, None, None
         rigid = np.asarray(jaw)[:, :3, :] - np.eye(4)[None, :3, :]
         drive = np.concatenate([np.asarray(act), 3.0 * rigid[:, :, :3].reshape(T, -1), 0.1 * rigid[:, :, 3]], axis=1)
         rest_face = self._Wf @ self.hexmesh.nodes
         idle = ~drive.any(axis=1)  # no drive at all: exactly the rest shape (A = I, bones at rest)
         faces[idle] = rest_face
+        hist: list = []  # the last two solved frames of the current sequence: (frame index, nodes (N,3))
         for frames in tqdm(batches, desc=desc, unit="batch", disable=not progress, leave=False):
+            if hist and (sequence is None or seq[hist[-1][0]] != seq[frames[0]]):
+                hist = []
             frames = frames[~idle[frames]]
             if not len(frames):
+                hist = []
                 continue
             A = ph.actuation(act[frames], self.G).reshape(len(frames), H, 8, 3, 3)
             x0 = None
-            if sequence is not None and prev is not None and prev_seq == seq[frames[0]] and last is not None:
-                # per frame, start from the previous solution or from rest, whichever drive is nearer (a frame
-                # near rest measures its residual against a tiny rest gradient: start it from rest)
-                near = np.linalg.norm(drive[frames] - drive[last], axis=1) < np.linalg.norm(drive[frames], axis=1)
-                x0 = sim.rest.expand(len(frames), -1, -1).clone()
-                x0[torch.as_tensor(near)] = prev
+            if hist:
+                # warm start: the last solution, extrapolated linearly in the frame index when the one before is
+                # its neighbour (smooth curves); a frame whose drive is nearer rest than the last frame's starts
+                # from rest (its residual is measured against its own, small, rest gradient)
+                (l, xl), steps = hist[-1], torch.as_tensor((frames - hist[-1][0]).astype(np.float64))
+                x0 = xl.expand(len(frames), -1, -1).clone()
+                if len(hist) == 2 and hist[0][0] == l - 1:
+                    x0 += steps[:, None, None] * (xl - hist[0][1])
+                far = np.linalg.norm(drive[frames] - drive[l], axis=1) >= np.linalg.norm(drive[frames], axis=1)
+                if far.any():
+                    x0[torch.as_tensor(far)] = sim.rest
             x, info, _ = sim.forward(A, self._targets(frames), x0=x0)
             faces[frames] = np.stack([self._Wf @ xn for xn in x.numpy()])
             its[frames] = info.iterations
-            prev, prev_seq, last = x[-1], seq[frames[-1]], frames[-1]
+            if sequence is not None:
+                hist = (hist + [(int(f), x[i]) for i, f in enumerate(frames)])[-2:]
         return faces, {"iterations": its}
 
 
@@ -402,7 +417,7 @@ def generate_identity(config: SynthConfig, name: str, progress: bool = False) ->
     """Everything for identity ``name`` (must be one of config.identities): capture, truth and contact sheet."""
     if name not in config.all_identities:
         raise ValueError(f"unknown identity {name!r}: the synth config names {config.all_identities}")
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     torch_threads = torch.get_num_threads()
     tpl = config.template()
     t_tpl = time.perf_counter() - t0
@@ -439,7 +454,8 @@ def generate_identity(config: SynthConfig, name: str, progress: bool = False) ->
         truth_split[split] = {"blendweights": b, "activations": act, "jaw_angle": ang, "jaw_protrusion": pro,
                               "mandible": jaw, "face_clean": face, "interpenetrated": pen, "sequence": seq}  # fmt: skip
     # --- cross-identity truth on the test curves
-    b_test, seq_test = truth_split["test"]["blendweights"], truth_split["test"]["sequence"]
+    Tt = min(config.pair_frames, config.n_test_frames)  # the pair truth covers the first Tt test frames
+    b_test, seq_test = truth_split["test"]["blendweights"][:Tt], truth_split["test"]["sequence"][:Tt]
     cross = {}
     for key, pairs in (("transfer", config.transfer_pairs), ("retarget", config.retarget_pairs)):
         srcs = [src for tgt, src in pairs if tgt == name]
@@ -449,7 +465,7 @@ def generate_identity(config: SynthConfig, name: str, progress: bool = False) ->
             if key == "transfer":  # my geometry, the source's style, my test curves
                 bb, sq, st = b_test, seq_test, sample_style(config, src)
             else:  # my geometry and style, the source's test curves
-                (bb, sq), st = sample_curves(config, src, "test"), style
+                (bb, sq), st = (v[:Tt] for v in sample_curves(config, src, "test")), style
             a, g, p = st(bb)
             jw = ph.jaw_transforms(phys.frame, g, p)
             f, info = phys.solve(a, jw, sq, progress, desc=f"{name} {key} {src}")
@@ -457,7 +473,7 @@ def generate_identity(config: SynthConfig, name: str, progress: bool = False) ->
             for k, v in (("blendweights", bb), ("activations", a), ("jaw_angle", g), ("jaw_protrusion", p),
                          ("mandible", jw), ("face", f)):  # fmt: skip
                 res[k].append(v)
-        Tt, V = config.n_test_frames, len(tpl.face_vertices)
+        V = len(tpl.face_vertices)
         empty = {"blendweights": (Tt, K), "activations": (Tt, ph.M_MUSCLES), "jaw_angle": (Tt,),
                  "jaw_protrusion": (Tt,), "mandible": (Tt, 4, 4), "face": (Tt, V, 3)}  # fmt: skip
         for k, shp in empty.items():
@@ -504,7 +520,8 @@ def generate_identity(config: SynthConfig, name: str, progress: bool = False) ->
                  "n_virtual_copies": phys.report.n_virtual_copies, "n_face_vertices": len(tpl.face_vertices),
                  "n_frames": int(len(its)), "iterations_mean": float(its.mean()), "iterations_max": int(its.max()),
                  "seconds_template": t_tpl, "seconds_voxelize_warp": t_vox, "seconds_simulate": t_sim,
-                 "seconds_total": time.perf_counter() - t0, "torch_threads": torch_threads}  # fmt: skip
+                 "seconds_total": time.perf_counter() - t0, "cpu_seconds_total": time.process_time() - c0,
+                 "torch_threads": torch_threads}  # fmt: skip
     log.info("%s: %d frames simulated (PD iterations mean %.1f, max %d) in %.1f s total", name, len(its),
              its.mean(), its.max(), out.stats["seconds_total"])  # fmt: skip
     return out

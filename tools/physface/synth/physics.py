@@ -65,29 +65,52 @@ ACTIVATION_EPS, ANGLE_EPS, PROTRUSION_EPS = 1e-4, 1e-5, 1e-4
 """Activations [-], jaw angles [rad] and protrusions [mm] smaller than these are set to exactly 0."""
 _IDX = {n: i for i, n in enumerate(MUSCLE_NAMES + JAW_CHANNELS)}
 
-# expression -> {channel: strength at b = 1} (muscle activations; jaw angle in rad; protrusion in mm)
+# expression -> {channel: strength at b = 1} (muscle activations; jaw angle in rad; protrusion in mm). Strengths
+# are pre-saturation (a = a_max tanh(u / a_max), a_max = 1 by default): the main muscle of an expression is driven
+# past the knee (u ~ 1.2-1.6: about 0.85-0.9 a_max, while b = 0.5 already gives 0.55-0.65 a_max), its helpers stay
+# near-linear, so the shape of an expression changes with its weight; expressions share muscles, so overlapping
+# ones saturate each other; the jaw angle is driven by several expressions and saturates too.
 _BASE = {
-    "jawOpen": {"jaw_angle": 0.22, "jaw_protrusion": 0.6, "depressor_L": 0.08, "depressor_R": 0.08},
-    "mouthSmile_L": {"zygomaticus_L": 0.55, "buccinator_L": 0.1},
-    "mouthSmile_R": {"zygomaticus_R": 0.55, "buccinator_R": 0.1},
-    "mouthFrown_L": {"depressor_L": 0.55, "mentalis": 0.1},
-    "mouthFrown_R": {"depressor_R": 0.55, "mentalis": 0.1},
-    "mouthPucker": {"orbicularis_oris": 0.55},
-    "mouthFunnel": {"orbicularis_oris": 0.3, "levator_L": 0.15, "levator_R": 0.15, "depressor_L": 0.12,
-                    "depressor_R": 0.12, "jaw_angle": 0.05},  # fmt: skip
-    "mouthPress": {"orbicularis_oris": 0.25, "mentalis": 0.3},
-    "mouthUpperUp": {"levator_L": 0.5, "levator_R": 0.5},
-    "mouthLowerDown": {"depressor_L": 0.3, "depressor_R": 0.3, "jaw_angle": 0.03},
-    "cheekPuff": {"buccinator_L": 0.3, "buccinator_R": 0.3, "orbicularis_oris": 0.2},
-    "browDown_L": {"corrugator_L": 0.55},
-    "browDown_R": {"corrugator_R": 0.55},
-    "browInnerUp": {"frontalis_L": 0.35, "frontalis_R": 0.35, "corrugator_L": 0.1, "corrugator_R": 0.1},
-    "noseSneer_L": {"nasalis_L": 0.55, "levator_L": 0.15},
-    "noseSneer_R": {"nasalis_R": 0.55, "levator_R": 0.15},
-    "mouthStretch_L": {"buccinator_L": 0.5, "depressor_L": 0.1, "jaw_angle": 0.03},
-    "mouthStretch_R": {"buccinator_R": 0.5, "depressor_R": 0.1, "jaw_angle": 0.03},
-    "mouthRollLower": {"mentalis": 0.45, "orbicularis_oris": 0.15},
-    "jawForward": {"jaw_protrusion": 2.5, "jaw_angle": 0.02},
+    "jawOpen": {
+        "jaw_angle": 0.34,
+        "jaw_protrusion": 0.8,
+        "depressor_L": 0.3,
+        "depressor_R": 0.3,
+        "mentalis": 0.2,
+        "orbicularis_oris": 0.15,
+    },  # fmt: skip
+    "mouthSmile_L": {"zygomaticus_L": 1.5, "buccinator_L": 0.4, "levator_L": 0.3, "orbicularis_oris": 0.1},
+    "mouthSmile_R": {"zygomaticus_R": 1.5, "buccinator_R": 0.4, "levator_R": 0.3, "orbicularis_oris": 0.1},
+    "mouthFrown_L": {"depressor_L": 1.4, "mentalis": 0.4, "buccinator_L": 0.2},
+    "mouthFrown_R": {"depressor_R": 1.4, "mentalis": 0.4, "buccinator_R": 0.2},
+    "mouthPucker": {"orbicularis_oris": 1.5, "mentalis": 0.3, "buccinator_L": 0.2, "buccinator_R": 0.2},
+    "mouthFunnel": {
+        "orbicularis_oris": 0.9,
+        "levator_L": 0.4,
+        "levator_R": 0.4,
+        "depressor_L": 0.35,
+        "depressor_R": 0.35,
+        "jaw_angle": 0.1,
+    },  # fmt: skip
+    "mouthPress": {"orbicularis_oris": 0.8, "mentalis": 1.0, "buccinator_L": 0.3, "buccinator_R": 0.3},
+    "mouthUpperUp": {"levator_L": 1.4, "levator_R": 1.4, "nasalis_L": 0.3, "nasalis_R": 0.3},
+    "mouthLowerDown": {"depressor_L": 0.9, "depressor_R": 0.9, "mentalis": 0.3, "jaw_angle": 0.1},
+    "cheekPuff": {
+        "buccinator_L": 1.0,
+        "buccinator_R": 1.0,
+        "orbicularis_oris": 0.6,
+        "zygomaticus_L": 0.2,
+        "zygomaticus_R": 0.2,
+    },  # fmt: skip
+    "browDown_L": {"corrugator_L": 1.5, "frontalis_L": 0.2, "nasalis_L": 0.2},
+    "browDown_R": {"corrugator_R": 1.5, "frontalis_R": 0.2, "nasalis_R": 0.2},
+    "browInnerUp": {"frontalis_L": 1.2, "frontalis_R": 1.2, "corrugator_L": 0.4, "corrugator_R": 0.4},
+    "noseSneer_L": {"nasalis_L": 1.5, "levator_L": 0.6, "corrugator_L": 0.2},
+    "noseSneer_R": {"nasalis_R": 1.5, "levator_R": 0.6, "corrugator_R": 0.2},
+    "mouthStretch_L": {"buccinator_L": 1.4, "depressor_L": 0.4, "zygomaticus_L": 0.3, "jaw_angle": 0.08},
+    "mouthStretch_R": {"buccinator_R": 1.4, "depressor_R": 0.4, "zygomaticus_R": 0.3, "jaw_angle": 0.08},
+    "mouthRollLower": {"mentalis": 1.3, "orbicularis_oris": 0.5, "depressor_L": 0.2, "depressor_R": 0.2},
+    "jawForward": {"jaw_protrusion": 3.0, "jaw_angle": 0.06, "mentalis": 0.3},
 }
 
 
@@ -107,8 +130,8 @@ def base_matrix(K: int, seed: int) -> np.ndarray:
             for ch, v in _BASE[name].items():
                 B[k, _IDX[ch]] = v
         else:
-            pick = rng.choice(M_MUSCLES, size=2, replace=False)
-            B[k, pick] = rng.uniform(0.2, 0.5, size=2)
+            pick = rng.choice(M_MUSCLES, size=3, replace=False)
+            B[k, pick] = rng.uniform(0.3, 1.5, size=3)
     return B
 
 
@@ -258,7 +281,7 @@ class StyleParams:
         return a, ang, pro
 
 
-def sample_style(seed: int, name: str, K: int, strength: float = 1.0, a_max: float = 0.6,
+def sample_style(seed: int, name: str, K: int, strength: float = 1.0, a_max: float = 1.0,
                  angle_max: float = 0.3, protrusion_max: float = 3.0) -> StyleParams:  # fmt: skip
     """Identity ``name``'s style, deterministic in (seed, name); ``strength`` scales every perturbation."""
     rng = rng_for(seed, "style", name)
@@ -273,17 +296,28 @@ def sample_style(seed: int, name: str, K: int, strength: float = 1.0, a_max: flo
             asym[i], asym[_IDX[n[:-2] + "_R"]] = s, 1.0 / s
     B = B0 * gains * asym * np.exp(strength * rng.normal(0.0, 0.2, B0.shape)) * (B0 > 0)
     # cross-talk: some expressions also drive other muscles
-    talk = (rng.random((K, M_MUSCLES)) < 0.12) & (B0[:, :M_MUSCLES] == 0)
-    B[:, :M_MUSCLES] += talk * strength * rng.uniform(0.05, 0.25, (K, M_MUSCLES))
+    talk = (rng.random((K, M_MUSCLES)) < 0.15) & (B0[:, :M_MUSCLES] == 0)
+    B[:, :M_MUSCLES] += talk * strength * rng.uniform(0.1, 0.5, (K, M_MUSCLES))
     gamma = np.exp(strength * rng.normal(0.0, 0.3, K))
-    P = min(3 * K, K * (K - 1) // 2)
+    # pairwise interactions: mostly between expressions that share a channel (they compete for it or reinforce
+    # it), some random; c_p (b_k b_l) (B_k + B_l) with c_p in U(-0.8, 0.6), plus one new muscle per pair (U(0.3, 1)
+    # at b_k = b_l = 1, where neither drives it) and a jaw-angle coupling on pairs
+    # where one expression opens the jaw (the jaw angle is a nonlinear function of several weights)
+    P = min(4 * K, K * (K - 1) // 2)
     pairs = np.zeros((0, 2), np.int64)
     coef = np.zeros((0, C))
     if P:
         allp = np.array([(i, j) for i in range(K) for j in range(i + 1, K)], np.int64)
-        pairs = allp[rng.choice(len(allp), size=P, replace=False)]
-        c = strength * rng.uniform(-0.6, 0.4, P)
+        share = ((B0[allp[:, 0]] > 0) & (B0[allp[:, 1]] > 0)).any(axis=1)
+        prob = np.where(share, 4.0, 1.0)
+        pairs = allp[rng.choice(len(allp), size=P, replace=False, p=prob / prob.sum())]
+        c = strength * rng.uniform(-0.8, 0.6, P)
         coef = c[:, None] * (B[pairs[:, 0]] + B[pairs[:, 1]])
+        # and a muscle that neither expression drives alone (a shape no blend of the two contains)
+        extra = rng.integers(M_MUSCLES, size=P)
+        coef[np.arange(P), extra] += strength * rng.uniform(0.5, 1.2, P) * (B[pairs, extra[:, None]] == 0).all(1)
+        jaw = (B0[pairs, _IDX["jaw_angle"]] > 0).any(axis=1)
+        coef[:, _IDX["jaw_angle"]] += jaw * strength * rng.uniform(-0.08, 0.08, P)
     return StyleParams(B, gamma, pairs, coef, float(a_max), float(angle_max), float(protrusion_max))
 
 
