@@ -41,8 +41,13 @@ def main(path=HERE / "results.json"):
         i = s["iteration_ms"]
         cells = [i[k] for k in ("local", "rhs", "solve", "polar_closed_form_cold", "polar_warm", "polar_batched_svd")]
         out.append(f"| {s['size']} | {s['gauss_points']} | " + " | ".join(f"{c:.1f}" for c in cells) + " |")
-    out += ["", "Anderson history size (forward from rest, iterations / seconds):", "",
-            "| box | " + " | ".join(f"m = {m}" for m in (5, r["anderson"], 15)) + " |", "|---|---|---|---|"]
+    out += [
+        "",
+        "Anderson history size (forward from rest, iterations / seconds):",
+        "",
+        "| box | " + " | ".join(f"m = {m}" for m in (5, r["anderson"], 15)) + " |",
+        "|---|---|---|---|",
+    ]
     for s in r["sizes"]:
         sw = dict(s["anderson_sweep"])
         sw[str(r["anderson"])] = {"iterations": s["forward"]["iterations"], "seconds": s["forward"]["seconds"]}
@@ -59,8 +64,13 @@ def main(path=HERE / "results.json"):
         conv = "" if n["plain_pd_converged"] else " (cap, not converged)"
         out.append(f"| {s['size']} | {n['plain_pd_iterations']}{conv} | {n['plain_pd_seconds']:.1f} | "
                    f"{n['iteration_s_svd_superlu']:.3f} | {n['forward_s_estimate']:.0f} |")  # fmt: skip
-    out += ["", "Against the C++ reference (speed-up = reference / ours):", "",
-            "| box | factor | forward | backward | peak memory |", "|---|---|---|---|---|"]
+    out += [
+        "",
+        "Against the C++ reference (speed-up = reference / ours):",
+        "",
+        "| box | factor | forward | backward | peak memory |",
+        "|---|---|---|---|---|",
+    ]
     for s in r["sizes"]:
         ref = REFERENCE.get(s["size"])
         if not ref:

@@ -16,7 +16,6 @@ from pathlib import Path
 
 import numpy as np
 import torch
-
 from physface.io import load_npz
 from physface.mapping import TissueSampler, load_mapping
 from physface.synth.identity import IdentityParams, psi_inverse
