@@ -49,9 +49,9 @@ def main(results, identities):
             X_phi = phi(torch.as_tensor(x, dtype=torch.float32)).double().numpy()
         err = np.linalg.norm(X_phi - psi_inverse(params, x), axis=1)
         rep = json.loads((r / "pretrain_mapping/mapping_report.json").read_text())
+        keys = ("face_error_mm", "bone_error_mm", "elastic_residual_mean", "fold_fraction", "seconds")
         row["mapping"] = {"interior_error_mm_mean": float(err.mean()), "interior_error_mm_max": float(err.max()),
-                          "report": {k: rep[k] for k in rep if k in ("face_error_mm", "bone_error_mm", "elastic_residual_mean",
-                                                                     "fold_fraction", "seconds")}}  # fmt: skip
+                          "report": {k: rep[k] for k in keys if k in rep}}  # fmt: skip
         out[ident] = row
         print(ident, json.dumps(row, indent=1), flush=True)
     return out
