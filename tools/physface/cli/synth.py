@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
-import json
 import logging
 
 import click
 
-from .options import common_options
+from .options import common_options, config_option
 
 log = logging.getLogger("physface.synth")
 
@@ -47,14 +46,7 @@ def command(identity, config_json, out_capture, out_truth, device, seed, progres
     from ..synth import SynthConfig, generate_identity
 
     torch.set_num_threads(1)  # one job per core (the rule asks for one thread)
-    values = {}
-    if config_json:
-        try:
-            values = json.loads(config_json)
-        except json.JSONDecodeError as exc:
-            raise click.BadParameter(f"not valid JSON ({exc})", param_hint="--config") from exc
-        if not isinstance(values, dict):
-            raise click.BadParameter("expected a JSON object of SynthConfig fields", param_hint="--config")
+    values = config_option(config_json)
     try:
         cfg = SynthConfig.from_dict(values)
     except (TypeError, ValueError) as exc:

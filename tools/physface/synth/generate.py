@@ -21,13 +21,14 @@ from __future__ import annotations
 import logging
 import time
 from contextlib import ExitStack
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import torch
 from tqdm.auto import tqdm
 
+from ..config import build_config
 from ..io import atomic_path, save_npz
 from . import physics as ph
 from .identity import IdentityParams, identity_meshes, jaw_frame, psi_inverse, psi_jacobian, rng_for
@@ -202,12 +203,7 @@ class SynthConfig:
     @classmethod
     def from_dict(cls, d: dict | None) -> SynthConfig:
         """Build from a mapping of field names (the stage's JSON); unknown keys are refused with ValueError."""
-        d = dict(d or {})
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(d) - known)
-        if unknown:
-            raise ValueError(f"unknown synth setting(s) {', '.join(unknown)}; known: {', '.join(sorted(known))}")
-        return cls(**d)
+        return build_config(cls, d, "synth")
 
     @property
     def all_identities(self) -> list[str]:
