@@ -52,3 +52,54 @@ def test_style_blend_interpolates_and_paralysis_stills_its_region(trained):
     # the paralysed side moves less than it did, the healthy side keeps most of its motion
     assert moved_para[left].mean() < 0.8 * moved_full[left].mean()
     assert moved_para[~left].mean() > 0.5 * moved_full[~left].mean()
+
+
+def _infer_files(tmp, trained):
+    """Stage files for identity b: lattice, embedding, meta (lip mask = all face vertices), an identity mapping."""
+    from physface.io import save_npz
+    from physface.mapping import MappingMLP, save_mapping
+
+    ids, model, meta = trained
+    d = ids[1]
+    d.hexmesh.to_npz(tmp / "hex.npz")
+    d.embedding.to_npz(tmp / "emb.npz")
+    V = len(d.embedding["face"].hex)
+    save_npz(tmp / "meta.npz", {"jaw_frame": np.eye(4), "lip_mask": np.ones(V, bool)})
+    phi = MappingMLP(np.zeros(3), 10.0, width=8, depth=1, activation="silu", linear_skip=True)
+    save_mapping(phi, {"architecture": phi.architecture, "normalization": {"center_mm": [0, 0, 0], "scale_mm": 10.0}},
+                 tmp / "map.pt", tmp / "map.json")  # fmt: skip
+    save_npz(tmp / "w.npz", {"weights": np.tile([[0.5, 0.5]], (3, 1))})
+    save_npz(tmp / "w3.npz", {"weights": np.zeros((3, 3))})
+    save_npz(tmp / "mask.npz", {"vertices": np.array([0, V + 5])})
+    return ["infer", "--model", str(model), "--model-meta", str(meta), "--identity", "b", "--hexmesh",
+            str(tmp / "hex.npz"), "--embedding", str(tmp / "emb.npz"), "--meta", str(tmp / "meta.npz"),
+            "--mapping", str(tmp / "map.pt"), "--mapping-meta", str(tmp / "map.json")]  # fmt: skip
+
+
+def test_infer_cli_writes_every_export_and_refuses_bad_input(trained, tmp_path):
+    from click.testing import CliRunner
+    from physface.cli import main
+
+    base = _infer_files(tmp_path, trained)
+    out = tmp_path / "out"
+    r = CliRunner().invoke(main, [*base, "--style", "a:0.5,b:0.5", "--weights", str(tmp_path / "w.npz"),
+                                  "--paralysis", "left", "--out-dir", str(out)])  # fmt: skip
+    assert r.exit_code == 0, r.output
+    anim = np.load(out / "anim.npz")
+    assert anim["face"].shape[0] == 3 and (out / "anim_noipc.npz").is_file()
+    report = json.loads((out / "report.json").read_text())
+    assert report["ipc"]["intersecting_frames"] == 0 and report["noipc"]["frames"] == 3
+    assert len(list((out / "frames").glob("*.obj"))) == 3 and (out / "anim.exr").is_file()
+    assert (out / "strip.png").stat().st_size > 1000
+    bad = {
+        "sum": (["--style", "a:0.5,b:0.2", "--weights", str(tmp_path / "w.npz")], "sum to 1"),
+        "name": (["--style", "zz", "--weights", str(tmp_path / "w.npz")], "unknown style"),
+        "K": (["--style", "a", "--weights", str(tmp_path / "w3.npz")], "(T,2)"),
+        "mask": (["--style", "a", "--weights", str(tmp_path / "w.npz"), "--paralysis", str(tmp_path / "mask.npz")],
+                 "out of range"),
+    }  # fmt: skip
+    for name, (args, msg) in bad.items():
+        target = tmp_path / f"bad_{name}"
+        r = CliRunner().invoke(main, [*base, *args, "--out-dir", str(target)])
+        assert r.exit_code != 0 and msg in r.output, (name, r.output)
+        assert not target.exists(), name
