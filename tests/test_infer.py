@@ -103,3 +103,31 @@ def test_infer_cli_writes_every_export_and_refuses_bad_input(trained, tmp_path):
         r = CliRunner().invoke(main, [*base, *args, "--out-dir", str(target)])
         assert r.exit_code != 0 and msg in r.output, (name, r.output)
         assert not target.exists(), name
+
+
+def test_osteotomy_face_follows_the_shrunk_mandible(trained):
+    from conftest import box_surface
+    from physface.infer import apply_osteotomy
+    from physface.train import IdentityData
+    from physface.voxelize import VoxelizeConfig, voxelize
+
+    ids, model, meta = trained
+    face = box_surface((10.0, 6.0, 10.0))
+    skull = box_surface((6.0, 2.0, 2.0), corner=(2.0, 2.0, 7.0))
+    mandible = box_surface((6.0, 2.0, 2.0), corner=(2.0, 2.0, 1.0))
+    mesh, emb, _ = voxelize(face, skull, mandible, VoxelizeConfig(spacing_mm=2.0))
+    neutral = emb["face"].matrix(mesh.hexes, mesh.n_nodes) @ mesh.nodes
+    data = IdentityData(name="c", hexmesh=mesh, embedding=emb, faces=emb.faces["face"], jaw_frame=np.eye(4),
+                        frames_face=neutral[None], frames_jaw=np.eye(4)[None], weights=np.zeros((1, 2)))  # fmt: skip
+    w = np.tile([[0.5, 0.5]], (2, 1))
+    before = Trainer.for_inference(model, meta, data)
+    after = Trainer.for_inference(model, meta, data)
+    about = np.array([5.0, 3.0, 2.0])  # the mandible's centre
+    shift = apply_osteotomy(after, 0.5, about)
+    fa = animate(before, w, before.style_code({"a": 1.0}), InferConfig())["noipc"].face[0]
+    fb = animate(after, w, after.style_code({"a": 1.0}), InferConfig())["noipc"].face[0]
+    moved = np.linalg.norm(fb - fa, axis=1)
+    low, high = neutral[:, 2] < 1.0, neutral[:, 2] > 9.0  # the chin side vs the skull side
+    assert shift > 1.0
+    assert moved[low].mean() > 0.2 * shift  # the chin follows the reshaped bone
+    assert moved[high].mean() < 0.5 * moved[low].mean()  # the skull side much less

@@ -214,3 +214,23 @@ def load_weights(path, key: str | None, n_expressions: int) -> np.ndarray:
     if len(w) == 0 or not np.isfinite(w).all():
         raise InputError(path, f"{key} is empty or holds NaN")
     return w
+
+
+def apply_osteotomy(trainer: Trainer, scale: float, about: np.ndarray) -> float:
+    """Osteotomy: the mandible reshaped by scaling about ``about`` (e.g. its hinge origin). The tissue keeps its
+    material space and its attachment to the bone; the attachment targets of the mandible vertices become their
+    scaled positions (moved by the jaw per frame), so replaying the same actuations makes the face follow the
+    new bone. Returns the mean displacement [mm] of the mandible's attached vertices."""
+    from dataclasses import replace
+
+    p = trainer.ids[0]
+    if p.bones is None or not p.bones.jaw_mask.any():
+        raise ValueError("the identity has no attached mandible vertices to reshape")
+    rest = p.bones.rest.copy()
+    moved = scale_mandible(rest[p.bones.jaw_mask], scale, np.asarray(about, np.float64))
+    shift = float(np.linalg.norm(moved - rest[p.bones.jaw_mask], axis=1).mean())
+    rest[p.bones.jaw_mask] = moved
+    p.bones = replace(p.bones, rest=rest)
+    log.info("osteotomy: mandible scaled by %g about %s (attached vertices moved %.2f mm on average)", scale,
+             np.round(about, 2).tolist(), shift)  # fmt: skip
+    return shift

@@ -34,12 +34,19 @@ log = logging.getLogger("physface.infer")
 @click.option("--ipc/--no-ipc", default=True, show_default=True, help="Contact-aware solve on the lips.")
 @click.option("--friction", type=float, default=None, help="Lip friction coefficient (overrides the config).")
 @click.option("--paralysis", default=None, help="Region (left/right/upper/lower) or an npz with 'vertices'.")
+@click.option(
+    "--osteotomy-scale",
+    type=float,
+    default=None,
+    help="Osteotomy: scale the mandible about its hinge (meta jaw_origin) and replay the same actuations.",
+)
 @click.option("--config", "config_json", default=None, help="infer settings (InferConfig fields) as JSON.")
 @click.option("--fps", type=float, default=30.0, show_default=True, help="Frame rate written to the exports.")
 @click.option("--out-dir", required=True, type=click.Path(file_okay=False), help="Output folder.")
 @common_options
 def command(model, model_meta, identity, hexmesh, embedding, meta, mapping, mapping_meta, style, weights,
-            weights_key, ipc, friction, paralysis, config_json, fps, out_dir, device, seed, progress):  # fmt: skip
+            weights_key, ipc, friction, paralysis, osteotomy_scale, config_json, fps, out_dir, device, seed,
+            progress):  # fmt: skip
     """Animate an identity with a trained model: its geometry, a (blended) style, any blendweight sequence.
 
     Writes anim.npz (with --ipc the contact-aware result; anim_noipc.npz beside it), an OBJ sequence,
@@ -69,9 +76,18 @@ def command(model, model_meta, identity, hexmesh, embedding, meta, mapping, mapp
     except (ValueError, TypeError) as exc:
         raise click.BadParameter(str(exc), param_hint="--config/--style") from exc
     K = json.loads(Path(model_meta).read_text())["network"]["n_expressions"]
-    target, lip_mask, _ = load_target(identity, hexmesh, embedding, meta, mapping, mapping_meta, K)
+    target, lip_mask, meta_arrays = load_target(identity, hexmesh, embedding, meta, mapping, mapping_meta, K)
     w = load_weights(weights, weights_key, K)
     inf = Trainer.for_inference(model, model_meta, target, device=device)
+    if osteotomy_scale is not None:
+        from ..infer import apply_osteotomy
+
+        if "jaw_origin" not in meta_arrays:
+            raise InputError(meta, "holds no jaw_origin, needed to scale the mandible about its hinge")
+        try:
+            apply_osteotomy(inf, osteotomy_scale, meta_arrays["jaw_origin"])
+        except ValueError as exc:
+            raise click.BadParameter(str(exc), param_hint="--osteotomy-scale") from exc
     try:
         code = inf.style_code(blend)
     except ValueError as exc:
