@@ -109,15 +109,18 @@ class ContactSolver:
     def has_intersections(self, x: np.ndarray) -> bool:
         return bool(self.ipctk.has_intersections(self.mesh, self.proxy(x)))
 
-    def _barrier(self, P, kappa, collisions, friction=None):
-        """Barrier (+ lagged friction) energy of proxy positions P and its gradient on the nodes (N,3)."""
+    def _barrier(self, P, kappa, collisions, friction=None, gradient: bool = True):
+        """Barrier (+ lagged friction) energy of proxy positions P and, unless ``gradient`` is False (line
+        search), its gradient on the nodes (N,3)."""
         B = kappa * self.barrier(collisions, self.mesh, P)
+        U = None if friction is None else np.asfortranarray(P - friction[1])
+        if friction is not None:
+            B += self.friction(friction[0], self.mesh, U)
+        if not gradient:
+            return B, None
         g = kappa * self.barrier.gradient(collisions, self.mesh, P).reshape(-1, 3)
         if friction is not None:
-            tangential, P_prev = friction
-            U = np.asfortranarray(P - P_prev)
-            B += self.friction(tangential, self.mesh, U)
-            g = g + self.friction.gradient(tangential, self.mesh, U).reshape(-1, 3)
+            g = g + self.friction.gradient(friction[0], self.mesh, U).reshape(-1, 3)
         return B, self.WcT @ g
 
     def _lagged_friction(self, x_prev: np.ndarray | None, kappa: float):
@@ -201,7 +204,7 @@ class ContactSolver:
                 cn = ipctk.NormalCollisions()
                 cn.build(self.mesh, Pn, cfg.dhat_mm)
                 En, gEn, Fn, Rn = energy(xn, R)
-                Bn = self._barrier(Pn, kappa, cn, friction)[0]
+                Bn = self._barrier(Pn, kappa, cn, friction, gradient=False)[0]
                 if En + Bn <= total + 1e-4 * step * slope:
                     accepted = True
                     break

@@ -83,15 +83,21 @@ def gauss_point_mask(face_mask: np.ndarray, face: np.ndarray, gauss_points: np.n
     return face_mask[idx].astype(np.float64)
 
 
-def lip_proxy(W_face: sp.spmatrix, faces: np.ndarray, lip_mask: np.ndarray):
-    """Collision proxy of the lips: rows of the face embedding and the triangles wholly in the mask."""
+def lip_submesh(faces: np.ndarray, lip_mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The face triangles wholly in the lip mask, reindexed (Fc,3) int32, and the face vertices they use (Vc,)."""
     tri = faces[lip_mask[faces].all(axis=1)]
     if len(tri) == 0:
         raise ValueError("the lip mask holds no whole triangle of the face")
     used = np.unique(tri)
     remap = np.full(len(lip_mask), -1)
     remap[used] = np.arange(len(used))
-    return sp.csr_matrix(W_face)[used], remap[tri], used
+    return remap[tri].astype(np.int32), used
+
+
+def lip_proxy(W_face: sp.spmatrix, faces: np.ndarray, lip_mask: np.ndarray):
+    """Collision proxy of the lips: the rows of the face embedding of the lip submesh, its triangles, vertices."""
+    tri, used = lip_submesh(faces, lip_mask)
+    return sp.csr_matrix(W_face)[used], tri, used
 
 
 @dataclass
@@ -160,11 +166,7 @@ def count_intersecting_frames(faces_seq: np.ndarray, tri: np.ndarray, lip_mask: 
     """(T,) bool: the lip region of each output surface self-intersects (ipctk's triangle-triangle test)."""
     import ipctk
 
-    sub = tri[lip_mask[tri].all(axis=1)]
-    used = np.unique(sub)
-    remap = np.full(len(lip_mask), -1)
-    remap[used] = np.arange(len(used))
-    sub = remap[sub].astype(np.int32)
+    sub, used = lip_submesh(tri, lip_mask)
     mesh = ipctk.CollisionMesh(np.asfortranarray(faces_seq[0][used]), np.asfortranarray(ipctk.edges(sub)),
                                np.asfortranarray(sub))  # fmt: skip
     return np.array([ipctk.has_intersections(mesh, np.asfortranarray(f[used])) for f in faces_seq])
