@@ -243,9 +243,7 @@ class ShapeTargetingSim:
 
     def _K_apply(self, v: torch.Tensor) -> torch.Tensor:
         """Free-DOF K times v (T, n_free, 3)."""
-        T = v.shape[0]
-        out = self.K_ff @ v.permute(1, 0, 2).reshape(self.n_free, 3 * T)
-        return out.reshape(self.n_free, T, 3).permute(1, 0, 2)
+        return self.embed(self.K_ff, v)
 
     def _solve(self, b: torch.Tensor) -> torch.Tensor:
         """K_ff^-1 b for b (T, n_free, 3)."""
