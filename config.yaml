@@ -91,7 +91,7 @@ train_actuation:
   lr: 1.0e-3                      # Adam learning rate at the start (cosine decay)
   lr_final: 1.0e-4                # learning rate at the last step
   identities_per_step: 2          # identities in one step's batch
-  frames_per_identity: 4          # frames per identity in one step's batch
+  frames_per_identity: 2          # frames per identity in one step's batch
   w_normal: 1.0                   # normal term of Eq. 4
   w_act: 0.01                     # lambda_act (Eq. 5, 7)
   w_lip: 1.0e-6                   # lambda_lip (Eq. 6, 7)
@@ -103,7 +103,7 @@ train_actuation:
   network:                        # constraint generator sizes (NetworkConfig)
     style_dim: 16
     code_width: 64
-    width: 128
+    width: 64
     depth: 4
     omega0: 30.0
     input_scale_mm: 100.0

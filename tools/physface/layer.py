@@ -8,6 +8,7 @@ two off-diagonal entries) and for the bone targets (T,B,3).
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field
 
 import torch
@@ -21,27 +22,33 @@ class LayerStats:
 
     forward: SolveInfo | None = None
     backward: dict = field(default_factory=dict)
+    seconds_forward: float = 0.0  # wall time of the simulator's forward solve
+    seconds_backward: float = 0.0  # wall time of the adjoint solve and parameter gradients
 
 
 class _SimulateFunction(torch.autograd.Function):
     @staticmethod
     def forward(ctx, A, bone_targets, x0, sim: ShapeTargetingSim, stats: LayerStats):
+        t0 = time.perf_counter()
         x, info, eq = sim.forward(
             A.detach(),
             None if bone_targets is None else bone_targets.detach(),
             None if x0 is None else x0.detach(),
         )
         stats.forward = info
+        stats.seconds_forward += time.perf_counter() - t0
         ctx.sim, ctx.eq, ctx.stats = sim, eq, stats
         ctx.has_p = bone_targets is not None
         return x.to(A.dtype)
 
     @staticmethod
     def backward(ctx, gx):
+        t0 = time.perf_counter()
         sim, eq = ctx.sim, ctx.eq
         lam, astats = sim.adjoint(eq, gx.detach())
         ctx.stats.backward = astats
         gA, gp = sim.parameter_gradients(eq, lam, p_given=ctx.has_p)
+        ctx.stats.seconds_backward += time.perf_counter() - t0
         return gA, gp, None, None, None
 
 

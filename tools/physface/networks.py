@@ -35,7 +35,7 @@ class NetworkConfig:
     """Size of each identity's learned style code."""
     code_width: int = 64
     """Width of the expression and style MLPs (each half of the activation code z)."""
-    width: int = 128
+    width: int = 64
     """Hidden width of the actuation network N_A."""
     depth: int = 4
     """Hidden layers of N_A (the first one SIREN)."""

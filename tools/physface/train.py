@@ -60,7 +60,7 @@ class TrainConfig:
     """Learning rate at the last step."""
     identities_per_step: int = 2
     """Identities in one step's batch."""
-    frames_per_identity: int = 4
+    frames_per_identity: int = 2
     """Frames per identity in one step's batch."""
     w_normal: float = 1.0
     """Weight of the normal term of Eq. 4 (positions have weight 1)."""
@@ -267,7 +267,7 @@ class Trainer:
         self.optimizer.zero_grad()
         record = {"step": self.step, "lr": lr, "identities": [self.ids[k].data.name for k in chosen]}
         terms = {"position": 0.0, "normal": 0.0, "actuation": 0.0, "jaw": 0.0}
-        pd_its, t_fwd, t_bwd = [], 0.0, 0.0
+        pd_its, t_fwd, t_bwd, t_sim_fwd, t_sim_bwd = [], 0.0, 0.0, 0.0, 0.0
         for k in chosen:
             T = len(self.ids[k].data.frames_face)
             frames = torch.randint(0, T, (min(cfg.frames_per_identity, T),), generator=self.rng)
@@ -285,13 +285,17 @@ class Trainer:
                 terms[key] += float(L[key].detach()) / n_id
             if stats.forward is not None:
                 pd_its.extend(stats.forward.iterations.tolist())
+            t_sim_fwd += stats.seconds_forward
+            t_sim_bwd += stats.seconds_backward
         lip = self.model.lipschitz_loss()
         if self.cfg.switches["lipschitz"]:
             (cfg.w_lip * lip).backward()
         self.optimizer.step()
         self.step += 1
         record.update(terms, lipschitz=float(lip.detach()), pd_iterations=float(np.mean(pd_its)) if pd_its else 0.0,
-                      seconds_forward=t_fwd, seconds_backward=t_bwd, seconds=time.perf_counter() - t0)  # fmt: skip
+                      seconds_forward=t_fwd, seconds_backward=t_bwd, seconds_sim_forward=t_sim_fwd,
+                      seconds_sim_backward=t_sim_bwd,
+                      seconds_network=t_fwd - t_sim_fwd + t_bwd - t_sim_bwd, seconds=time.perf_counter() - t0)  # fmt: skip
         self.history.append(record)
         return record
 
@@ -411,9 +415,10 @@ def run_training(data: list[IdentityData], cfg: TrainConfig, device, out_model, 
         bar.update(1)
         if trainer.step % cfg.log_every == 0 or trainer.step == cfg.steps:
             log.info("step %d: position %.4f mm, normal %.4g, actuation %.4g, jaw %.4g, lipschitz %.4g, "
-                     "PD its %.1f, %.2f s (forward %.2f, backward %.2f)", trainer.step, rec["position"],
-                     rec["normal"], rec["actuation"], rec["jaw"], rec["lipschitz"], rec["pd_iterations"],
-                     rec["seconds"], rec["seconds_forward"], rec["seconds_backward"])  # fmt: skip
+                     "PD its %.1f, %.2f s (network %.2f, sim forward %.2f, sim backward %.2f)", trainer.step,
+                     rec["position"], rec["normal"], rec["actuation"], rec["jaw"], rec["lipschitz"],
+                     rec["pd_iterations"], rec["seconds"], rec["seconds_network"], rec["seconds_sim_forward"],
+                     rec["seconds_sim_backward"])  # fmt: skip
         if trainer.step % cfg.checkpoint_every == 0:
             save_checkpoint()
     bar.close()

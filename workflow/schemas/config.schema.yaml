@@ -473,7 +473,7 @@ properties:
         description: Frames per identity in one step's batch.
         type: integer
         minimum: 1
-        default: 4
+        default: 2
       w_normal:
         description: Weight of the normal term of Eq. 4 (positions have weight 1).
         type: number
@@ -526,7 +526,7 @@ properties:
         properties:
           style_dim: {description: "Size of each identity's learned style code.", type: integer, minimum: 1, default: 16}
           code_width: {description: "Width of the expression and style MLPs.", type: integer, minimum: 1, default: 64}
-          width: {description: "Hidden width of the actuation network N_A.", type: integer, minimum: 1, default: 128}
+          width: {description: "Hidden width of the actuation network N_A.", type: integer, minimum: 1, default: 64}
           depth: {description: "Hidden layers of N_A (the first one SIREN).", type: integer, minimum: 1, default: 4}
           omega0: {description: "SIREN frequency of the first layer.", type: number, exclusiveMinimum: 0, default: 30.0}
           input_scale_mm: {description: "Canonical coordinates are divided by this before N_A [mm].", type: number, exclusiveMinimum: 0, default: 100.0}
