@@ -39,3 +39,32 @@ def test_disentanglement_scores_separated_and_mixed_clusters():
     assert bad["knn_accuracy"] < 0.6 and abs(bad["silhouette"]) < 0.1
     emb = tsne(separated)
     assert emb.shape == (120, 2)
+
+
+def test_cross_identity_uses_the_source_style_and_the_source_weights():
+    """Truth built from known drives: the model's own transfer/retarget hits it, the baselines do not."""
+    from physface.evaluate import cross_identity
+
+    ids = [_identity("a", (8.0, 6.0, 6.0), 4, 0), _identity("b", (8.0, 6.0, 6.0), 4, 1)]
+    tr = Trainer(ids, _config(steps=0))
+    with torch.no_grad():
+        tr.model.style_codes.copy_(torch.tensor([[2.0, 0, 0, 0], [-2.0, 0, 0, 0]]))
+        truth_transfer = reconstruct(tr, 0, ids[0].weights[:3], style=tr.model.style_codes[1])
+        truth_retarget = reconstruct(tr, 0, ids[1].weights[:3])
+    V = truth_transfer.shape[1]
+    rng = np.random.default_rng(3)
+    neutral, expr = ids[0].frames_face[0], ids[0].frames_face[0] + rng.normal(size=(2, V, 3))
+    rig = neutral + np.einsum("tk,kvc->tvc", ids[1].weights[:3], expr - neutral)
+    identities = {d.name: (d, {"face": d.frames_face}, {"test_weights": d.weights}) for d in ids}
+    truth = {"transfer": {"a": {"sources": np.array(["b"]), "face": truth_transfer[None]},
+                          "b": {"sources": np.array(["nobody"]), "face": truth_transfer[None]}},
+             "retarget": {"a": {"sources": np.array(["b"]), "face": rig[None]}}}  # fmt: skip
+    rows = cross_identity(tr, ["a", "b"], identities, truth, {"a": (neutral, expr)})
+    assert [(r["task"], r["target"], r["source"], r["frames"]) for r in rows] == [
+        ("transfer", "a", "b", 3), ("retarget", "a", "b", 3)]  # fmt: skip
+    transfer, retarget = rows
+    assert transfer["error_mm"] < 1e-6 < 1e-3 < transfer["own_style_error_mm"]
+    assert abs(transfer["style_gap_mm"] - vertex_errors(ids[0].frames_face[:3], truth_transfer).mean()) < 1e-12
+    assert retarget["rig_error_mm"] < 1e-12
+    expected = vertex_errors(truth_retarget, rig).mean()
+    assert abs(retarget["error_mm"] - expected) < 1e-5 and expected > 1e-2

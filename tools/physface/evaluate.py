@@ -42,8 +42,10 @@ def load_model(model_path, meta_path, identities: list[IdentityData], device="cp
 
 
 @torch.no_grad()
-def reconstruct(trainer: Trainer, k: int, weights: np.ndarray, batch: int = 8) -> np.ndarray:
-    """Faces (T,V,3) [mm] of identity k driven by blendweights (T,K) in its own style, frames in order."""
+def reconstruct(trainer: Trainer, k: int, weights: np.ndarray, batch: int = 8, style: torch.Tensor | None = None
+                ) -> np.ndarray:  # fmt: skip
+    """Faces (T,V,3) [mm] of identity k driven by blendweights (T,K), frames in order, in its own style or in
+    the style code ``style`` (style_dim,) (style transfer)."""
     out = []
     p = trainer.ids[k]
     T = len(weights)
@@ -53,7 +55,8 @@ def reconstruct(trainer: Trainer, k: int, weights: np.ndarray, batch: int = 8) -
         frames = torch.arange(s, min(T, s + batch))
         if p.cache is not None and s > 0:  # warm start every frame of the batch from the last solved frame
             p.cache[frames] = p.cache[s - 1].clone()
-        face, _, _ = trainer.predict(k, frames, weights=torch.as_tensor(weights[frames.numpy()]))
+        codes = None if style is None else style.to(trainer.device).expand(len(frames), -1)
+        face, _, _ = trainer.predict(k, frames, weights=torch.as_tensor(weights[frames.numpy()]), style=codes)
         out.append(face.cpu().numpy())
     return np.concatenate(out)
 
@@ -97,6 +100,52 @@ def tsne(codes: np.ndarray, seed: int = 0) -> np.ndarray:
     return np.asarray(TSNE(n_components=2, perplexity=perplexity, n_jobs=1, random_state=seed).fit(codes))
 
 
+def cross_identity(trainer: Trainer, trained_on: list[str], identities: dict, truth: dict, rigs: dict
+                   ) -> list[dict]:  # fmt: skip
+    """Style-transfer and retargeting errors [mm] of one multi-identity model against the generator's truth.
+
+    truth : {"transfer" | "retarget": {target: truth npz dict}} (keys ``sources``, ``face`` (S,T,V,3));
+    identities : name -> (IdentityData, test capture, weights dict); rigs : name -> (neutral (V,3),
+    expressions (K,V,3)) for the linear-rig retargeting baseline (may be empty).
+
+    - transfer (target t, source s): t driven by its own projected test blendweights in s's learned style code;
+      beside it the same model in t's own style and the capture of t itself (the style gap), both against the
+      same truth.
+    - retarget (t, s): t in its own style driven by s's projected test blendweights; beside it t's linear rig
+      driven by the same weights.
+    Pairs whose identities the model was not trained on are skipped.
+    """
+    rows = []
+    for task in ("transfer", "retarget"):
+        for target, tr in truth.get(task, {}).items():
+            if target not in trained_on:
+                continue
+            k = trained_on.index(target)
+            for n, source in enumerate(np.asarray(tr["sources"]).astype(str)):
+                gt = tr["face"][n]
+                T = len(gt)
+                row = {"task": task, "target": target, "source": source, "frames": int(T)}
+                if task == "transfer":
+                    if source not in trained_on:
+                        continue
+                    b = identities[target][2]["test_weights"][:T]
+                    style = trainer.model.style_codes[trained_on.index(source)].detach()
+                    row["error_mm"] = float(vertex_errors(reconstruct(trainer, k, b, style=style), gt).mean())
+                    row["own_style_error_mm"] = float(vertex_errors(reconstruct(trainer, k, b), gt).mean())
+                    row["style_gap_mm"] = float(vertex_errors(identities[target][1]["face"][:T], gt).mean())
+                else:
+                    if source not in identities:
+                        continue
+                    b = identities[source][2]["test_weights"][:T]
+                    row["error_mm"] = float(vertex_errors(reconstruct(trainer, k, b), gt).mean())
+                    if target in rigs:
+                        neutral, expr = rigs[target]
+                        rig = neutral[None] + np.einsum("tk,kvc->tvc", b, expr - neutral[None])
+                        row["rig_error_mm"] = float(vertex_errors(rig, gt).mean())
+                rows.append(row)
+    return rows
+
+
 def test_identity(train_data: IdentityData, test_capture: dict, test_weights: np.ndarray) -> IdentityData:
     """The same identity with its test frames in place of the training frames."""
     return replace(train_data, frames_face=test_capture["face"], frames_jaw=test_capture["mandible"],
@@ -104,12 +153,14 @@ def test_identity(train_data: IdentityData, test_capture: dict, test_weights: np
 
 
 def run_evaluation(models: list[tuple[str, str, str]], identities: dict[str, tuple[IdentityData, dict, dict]],
-                   out_dir, device="cpu", seed: int = 0, progress: bool = False) -> dict:  # fmt: skip
-    """Table 1, per-frame errors, T-SNE and style scores.
+                   out_dir, device="cpu", seed: int = 0, progress: bool = False, truth: dict | None = None,
+                   rigs: dict | None = None) -> dict:  # fmt: skip
+    """Table 1, per-frame errors, T-SNE and style scores, and cross-identity errors where truth is given.
 
     models : (name, model.pt, model.json) per trained model; identities : name -> (training IdentityData,
-    test capture dict, weights dict of project_blendshapes). Writes into ``out_dir``: table1.csv, table1.md,
-    errors.npz, scatter.png, tsne.png, disentanglement.json.
+    test capture dict, weights dict of project_blendshapes); truth, rigs : see :func:`cross_identity`.
+    Writes into ``out_dir``: table1.csv, table1.md, errors.npz, scatter.png, tsne.png, disentanglement.json,
+    cross_identity.csv (header only without truth).
     """
     import json
     from pathlib import Path
@@ -123,7 +174,7 @@ def run_evaluation(models: list[tuple[str, str, str]], identities: dict[str, tup
     rig_frames = np.concatenate([w["test_residual_mm"] for _, _, w in identities.values()])
     rows.append(("Linear Blendshape Rig", float(rig_frames.mean())))
     per_frame["rig"] = rig_frames
-    scores, embeddings = {}, {}
+    scores, embeddings, cross = {}, {}, []
     for name, model_path, meta_path in tqdm(models, desc="evaluate", disable=not progress):
         meta = json.loads(Path(meta_path).read_text())
         trained_on = meta["identities"]
@@ -143,18 +194,45 @@ def run_evaluation(models: list[tuple[str, str, str]], identities: dict[str, tup
             codes, labels = modulation_codes(ev, train_w)
             scores[name] = disentanglement(codes, labels, seed=seed)
             embeddings[name] = (tsne(codes, seed=seed), labels)
+            for row in cross_identity(ev, trained_on, identities, truth or {}, rigs or {}):
+                cross.append({"model": name, **row})
+                log.info("%s %s %s<-%s: %.4f mm", name, row["task"], row["target"], row["source"], row["error_mm"])
     out_dir.mkdir(parents=True, exist_ok=True)
     with atomic_path(out_dir / "table1.csv") as tmp:
         tmp.write_text("method,vertex_error_mm\n" + "".join(f"{n},{v:.6f}\n" for n, v in rows))
     with atomic_path(out_dir / "table1.md") as tmp:
         tmp.write_text(
             "| Methods | Vertex Error (mm) |\n|---|---|\n" + "".join(f"| {n} | {v:.4f} |\n" for n, v in rows)
+            + _cross_markdown(cross)
         )
+    cols = ["model", "task", "target", "source", "frames", "error_mm", "own_style_error_mm", "style_gap_mm",
+            "rig_error_mm"]  # fmt: skip
+    with atomic_path(out_dir / "cross_identity.csv") as tmp:
+        fmt = lambda v: "" if v is None else (f"{v:.6f}" if isinstance(v, float) else str(v))  # noqa: E731
+        tmp.write_text(",".join(cols) + "\n" + "".join(",".join(fmt(r.get(c)) for c in cols) + "\n" for r in cross))
     save_npz(out_dir / "errors.npz", {f"frames_{k}": v for k, v in per_frame.items()})
     with atomic_path(out_dir / "disentanglement.json") as tmp:
         tmp.write_text(json.dumps(scores, indent=2))
     _plots(per_frame, embeddings, out_dir)
-    return {"table": rows, "disentanglement": scores}
+    return {"table": rows, "disentanglement": scores, "cross_identity": cross}
+
+
+def _cross_markdown(cross: list[dict]) -> str:
+    """Mean error per model and task of the cross-identity rows, with the baselines, as a markdown table."""
+    if not cross:
+        return ""
+    out = ("\n| Model | Task | Pairs | Error (mm) | Baseline (mm) |\n|---|---|---|---|---|\n")
+    for model in dict.fromkeys(r["model"] for r in cross):
+        for task, base, label in (("transfer", "own_style_error_mm", "own style"),
+                                  ("retarget", "rig_error_mm", "linear rig")):  # fmt: skip
+            rs = [r for r in cross if r["model"] == model and r["task"] == task]
+            if not rs:
+                continue
+            err = np.mean([r["error_mm"] for r in rs])
+            b = [r[base] for r in rs if base in r]
+            btxt = f"{np.mean(b):.4f} ({label})" if b else "-"
+            out += f"| {model} | {task} | {len(rs)} | {err:.4f} | {btxt} |\n"
+    return out
 
 
 def _plots(per_frame: dict, embeddings: dict, out_dir) -> None:

@@ -106,6 +106,8 @@ class VoxelizeReport:
     seconds: float
     surfaces: dict[str, dict] = field(default_factory=dict)
     """per surface: n_vertices, n_attached, n_clamped, max_clamp_mm"""
+    n_merged_pieces: int = 0
+    """virtual copies cut off from every bone, merged back into an anchored copy of their cell"""
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -532,44 +534,41 @@ def voxelize(
     intra = node_cell[E[:, 0]] == node_cell[E[:, 1]]
     G = sp.coo_matrix((np.ones(int(intra.sum())), (E[intra, 0], E[intra, 1])), shape=(n_graph, n_graph))
     _, comp = connected_components(G, directed=False)
-    live = np.flatnonzero(node_ok)
-    # number pieces by (cell, first member) so virtual copies of a cell are adjacent
-    pieces, first = np.unique(comp[live], return_index=True)
-    pcell = node_cell[live[first]]
-    porder = np.lexsort((first, pcell))
-    piece_of_comp = np.full(comp.max() + 1, -1, np.int64)
-    piece_of_comp[pieces[porder]] = np.arange(len(pieces))
-    piece = piece_of_comp[comp]  # (n_graph,) hex index, -1 for unused vertex points
-    hex_cell = pcell[porder]
-    H = len(hex_cell)
-    if H == 0 or M + len(U_cells) == 0:
-        bar.close()
-        raise InputError(face_path, "no soft tissue found inside the face surface (and outside the bones)")
-    hex_ijk = cell_ijk[hex_cell]
-
-    # pieces linked by an inter-cell edge share the nodes at the lattice vertices their cells share
-    inter = ~intra & (piece[E[:, 0]] >= 0) & (piece[E[:, 1]] >= 0)
-    pa, pb = piece[E[inter, 0]], piece[E[inter, 1]]
-    d = hex_ijk[pb] - hex_ijk[pa]
-    near = (np.abs(d) <= 1).all(axis=1)
-    pair = np.unique(np.stack([pa[near], pb[near]], 1), axis=0)
-    d = hex_ijk[pair[:, 1]] - hex_ijk[pair[:, 0]]
-    dcode = (d[:, 0] + 1) + 3 * (d[:, 1] + 1) + 9 * (d[:, 2] + 1)
-    rows, cols = [], []
-    for off, (ka, kb) in _SHARED.items():
-        code = (off[0] + 1) + 3 * (off[1] + 1) + 9 * (off[2] + 1)
-        sel = pair[dcode == code]
-        if len(sel):
-            rows.append((8 * sel[:, :1] + ka[None, :]).ravel())
-            cols.append((8 * sel[:, 1:] + kb[None, :]).ravel())
-    rows = np.concatenate(rows) if rows else np.zeros(0, np.int64)
-    cols = np.concatenate(cols) if cols else np.zeros(0, np.int64)
-    Gi = sp.coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(8 * H, 8 * H))
-    n_nodes, item_node = connected_components(Gi, directed=False)
-    hexes = item_node.reshape(H, 8).astype(np.int64)
-    nodes = np.zeros((n_nodes, 3))
-    nodes[hexes.ravel()] = (origin + h * (hex_ijk[:, None, :] + VTK_CORNERS[None, :, :])).reshape(-1, 3)
-    hexmesh = HexMesh(nodes=nodes, hexes=hexes, spacing=h, origin=origin.copy(), ijk=hex_ijk)
+    bones = [n for n in ("skull", "mandible") if n in surfaces]
+    n_merged = 0
+    while True:
+        piece, hex_cell, hexmesh = _pieces_and_nodes(comp, node_ok, node_cell, cell_ijk, E, intra, origin, h)
+        if hexmesh is None or M + len(U_cells) == 0:
+            bar.close()
+            raise InputError(face_path, "no soft tissue found inside the face surface (and outside the bones)")
+        H, n_nodes, hex_ijk = hexmesh.n_hexes, hexmesh.n_nodes, hexmesh.ijk
+        if not bones:
+            break
+        # a virtual copy cut off from every bone (a sliver of tissue split off by the surface, linked to no
+        # neighbour) makes the quasi-static problem singular: merge it into an anchored copy of its cell
+        anchored_hexes = np.concatenate([piece[vp_offset[n] + np.flatnonzero(vp_valid[n])] for n in bones])
+        n_lc, lc = hexmesh.components()
+        anchored = np.zeros(n_lc, bool)
+        anchored[lc[anchored_hexes[anchored_hexes >= 0]]] = True
+        if anchored.all():
+            break
+        comp_of_piece = np.full(H, -1, np.int64)
+        comp_of_piece[piece[piece >= 0]] = comp[piece >= 0]
+        relabel = np.arange(comp.max() + 1)
+        ok_hex = np.flatnonzero(anchored[lc])
+        first_ok = {}
+        for q in ok_hex[::-1]:
+            first_ok[hex_cell[q]] = q
+        merged_now = 0
+        for p in np.flatnonzero(~anchored[lc]):
+            q = first_ok.get(hex_cell[p])
+            if q is not None:
+                relabel[comp_of_piece[p]] = comp_of_piece[q]
+                merged_now += 1
+        if merged_now == 0:
+            break
+        comp = relabel[comp]
+        n_merged += merged_now
     bar.update()
 
     # --- 5. embedding
@@ -615,7 +614,11 @@ def voxelize(
         shape=shape.tolist(),
         seconds=round(time.perf_counter() - t_start, 3),
         surfaces=report_s,
+        n_merged_pieces=int(n_merged),
     )
+    if n_merged:
+        log.info("%d virtual cop%s cut off from every bone merged into an anchored copy of the same cell",
+                 n_merged, "y" if n_merged == 1 else "ies")  # fmt: skip
     log.info(
         "voxelized at h = %g mm: %d cells, %d hexes (%d virtual copies), %d nodes, %d component(s); "
         "%d sampled cells, %d tissue samples, %d segments tested, %d crossing; %.1f s",
@@ -641,6 +644,51 @@ def voxelize(
             r["max_clamp_mm"],
         )
     return hexmesh, embedding, report
+
+
+def _pieces_and_nodes(comp, node_ok, node_cell, cell_ijk, E, intra, origin, h):
+    """Hexes from the pieces of the sample graph (components ``comp`` restricted to cells) and their shared nodes.
+
+    Returns piece (n_graph,) hex index per graph node (-1 unused), hex_cell (H,) and the HexMesh.
+    """
+    live = np.flatnonzero(node_ok)
+    # number pieces by (cell, first member) so virtual copies of a cell are adjacent
+    pieces, first = np.unique(comp[live], return_index=True)
+    pcell = node_cell[live[first]]
+    porder = np.lexsort((first, pcell))
+    piece_of_comp = np.full(comp.max() + 1, -1, np.int64)
+    piece_of_comp[pieces[porder]] = np.arange(len(pieces))
+    piece = piece_of_comp[comp]  # (n_graph,) hex index, -1 for unused vertex points
+    hex_cell = pcell[porder]
+    H = len(hex_cell)
+    if H == 0:
+        return piece, hex_cell, None
+    hex_ijk = cell_ijk[hex_cell]
+
+    # pieces linked by an inter-cell edge share the nodes at the lattice vertices their cells share
+    inter = ~intra & (piece[E[:, 0]] >= 0) & (piece[E[:, 1]] >= 0)
+    pa, pb = piece[E[inter, 0]], piece[E[inter, 1]]
+    d = hex_ijk[pb] - hex_ijk[pa]
+    near = (np.abs(d) <= 1).all(axis=1)
+    pair = np.unique(np.stack([pa[near], pb[near]], 1), axis=0)
+    d = hex_ijk[pair[:, 1]] - hex_ijk[pair[:, 0]]
+    dcode = (d[:, 0] + 1) + 3 * (d[:, 1] + 1) + 9 * (d[:, 2] + 1)
+    rows, cols = [], []
+    for off, (ka, kb) in _SHARED.items():
+        code = (off[0] + 1) + 3 * (off[1] + 1) + 9 * (off[2] + 1)
+        sel = pair[dcode == code]
+        if len(sel):
+            rows.append((8 * sel[:, :1] + ka[None, :]).ravel())
+            cols.append((8 * sel[:, 1:] + kb[None, :]).ravel())
+    rows = np.concatenate(rows) if rows else np.zeros(0, np.int64)
+    cols = np.concatenate(cols) if cols else np.zeros(0, np.int64)
+    Gi = sp.coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(8 * H, 8 * H))
+    n_nodes, item_node = connected_components(Gi, directed=False)
+    hexes = item_node.reshape(H, 8).astype(np.int64)
+    nodes = np.zeros((n_nodes, 3))
+    nodes[hexes.ravel()] = (origin + h * (hex_ijk[:, None, :] + VTK_CORNERS[None, :, :])).reshape(-1, 3)
+    hexmesh = HexMesh(nodes=nodes, hexes=hexes, spacing=h, origin=origin.copy(), ijk=hex_ijk)
+    return piece, hex_cell, hexmesh
 
 
 def write_vtu(path, hexmesh: HexMesh, cell_data: dict | None = None) -> None:

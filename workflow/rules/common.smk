@@ -123,6 +123,10 @@ def evaluate_inputs(table):
         k: [identity_inputs(i)[k] for i in TRAIN_IDENTITIES]
         for k in PER_IDENTITY_INPUTS + ("test",)
     }
+    files["expressions"] = [
+        expand(rules.synth.output.expressions, identity=i)[0] for i in TRAIN_IDENTITIES
+    ]
+    files["truth"] = [expand(rules.synth.output.truth, identity=i)[0] for i in TRAIN_IDENTITIES]
     files["models"] = expand(rules.train_actuation.output.model, model=models)
     files["model_metas"] = expand(rules.train_actuation.output.meta, model=models)
     return files
@@ -130,7 +134,12 @@ def evaluate_inputs(table):
 
 def evaluate_args(inputs, table):
     models = table_models(table)
-    args = per_identity_args(inputs, TRAIN_IDENTITIES, PER_IDENTITY_INPUTS + ("test",))
+    args = per_identity_args(
+        inputs, TRAIN_IDENTITIES, PER_IDENTITY_INPUTS + ("test", "expressions")
+    )
+    # synthetic identities carry cross-identity truth (style transfer, retargeting)
+    for ident, truth in zip(TRAIN_IDENTITIES, inputs["truth"]):
+        args += f" --transfer-truth {ident}={truth}/transfer.npz --retarget-truth {ident}={truth}/retarget.npz"
     for name, model, meta in zip(models, inputs["models"], inputs["model_metas"]):
         args += f" --model {name}={model} --model-meta {meta}"
     return args

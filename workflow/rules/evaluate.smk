@@ -1,6 +1,7 @@
 # Evaluation (paper 5.1): Table 1, single vs multi-identity scatter, T-SNE and style scores.
 # Needs: the trained models and, per training identity, its test capture and test blendweights.
-# Makes: results/all/evaluate/{table1.csv, table1.md, errors.npz, scatter.png, tsne.png, disentanglement.json}
+# Makes: results/all/evaluate/{table1.csv, table1.md, errors.npz, scatter.png, tsne.png, disentanglement.json,
+#        cross_identity.csv} (style transfer and retargeting against the synthetic truth)
 #        (rule evaluate: the models of experiments.variants; rule evaluate_table1: every Table 1 model).
 
 
@@ -14,6 +15,7 @@ rule evaluate:
         scatter="results/all/evaluate/{table}/scatter.png",
         tsne="results/all/evaluate/{table}/tsne.png",
         scores="results/all/evaluate/{table}/disentanglement.json",
+        cross="results/all/evaluate/{table}/cross_identity.csv",
     log:
         "logs/evaluate/{table}.log",
     benchmark:

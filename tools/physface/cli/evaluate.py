@@ -21,14 +21,21 @@ PER_IDENTITY = ("hexmesh", "embedding", "capture", "test", "meta", "weights", "m
 @click.option("--mapping-meta", multiple=True, required=True, help="mapping.json per identity.")
 @click.option("--model", "models", multiple=True, required=True, help="NAME=model.pt (repeat per trained model).")
 @click.option("--model-meta", "model_metas", multiple=True, required=True, help="model.json, same order as --model.")
+@click.option("--expressions", multiple=True, help="capture/expressions.npz per identity (linear-rig retargeting).")
+@click.option("--transfer-truth", multiple=True, metavar="NAME=FILE",
+              help="Style-transfer truth (synthetic identities' transfer.npz) of identity NAME (repeat).")
+@click.option("--retarget-truth", multiple=True, metavar="NAME=FILE",
+              help="Retargeting truth (synthetic identities' retarget.npz) of identity NAME (repeat).")
 @click.option("--out-dir", required=True, type=click.Path(file_okay=False), help="Output folder.")
 @common_options
 def command(identities, hexmesh, embedding, capture, test, meta, weights, mapping, mapping_meta, models, model_metas,
-            out_dir, device, seed, progress):  # fmt: skip
+            expressions, transfer_truth, retarget_truth, out_dir, device, seed, progress):  # fmt: skip
     """Evaluate every trained model on the held-out test sequences of the training identities.
 
     Writes table1.csv / table1.md (mean per-vertex error in mm, with the linear blendshape rig), errors.npz
-    (per-frame errors), scatter.png (single vs multi identity), tsne.png and disentanglement.json.
+    (per-frame errors), scatter.png (single vs multi identity), tsne.png, disentanglement.json and
+    cross_identity.csv: style-transfer and retargeting errors against --transfer-truth / --retarget-truth
+    (synthetic identities only; with --expressions also the linear rig's retargeting error).
 
     Example:
 
@@ -37,7 +44,7 @@ def command(identities, hexmesh, embedding, capture, test, meta, weights, mappin
             --model-meta results/all/train_actuation/CSWL/model.json --out-dir results/all/evaluate
     """
     from ..evaluate import run_evaluation
-    from ..io import load_npz
+    from ..io import InputError, load_npz
     from ..train import load_identity
 
     lists = dict(zip(PER_IDENTITY, (hexmesh, embedding, capture, test, meta, weights, mapping, mapping_meta)))
@@ -57,5 +64,28 @@ def command(identities, hexmesh, embedding, capture, test, meta, weights, mappin
             load_npz(test_path, required=("face", "mandible")),
             load_npz(paths["weights"], required=("test_weights", "test_residual_mm", "train_weights")),
         )
+    if expressions and len(expressions) != len(identities):
+        raise click.BadParameter(f"given {len(expressions)} times for {len(identities)} identities",
+                                 param_hint="--expressions")  # fmt: skip
+    rigs = {}
+    for name, path in zip(identities if expressions else (), expressions):
+        e = load_npz(path, required=("face",))
+        d = data[name][0]
+        neutral = d.embedding["face"].matrix(d.hexmesh.hexes, d.hexmesh.n_nodes) @ d.hexmesh.nodes
+        if e["face"].ndim != 3 or e["face"].shape[1:] != neutral.shape:
+            raise InputError(path, f"face has shape {e['face'].shape}, expected (K, {len(neutral)}, 3)")
+        rigs[name] = (neutral, e["face"])
+    cross = {}
+    for task, given in (("transfer", transfer_truth), ("retarget", retarget_truth)):
+        for item in given:
+            name, sep, path = item.partition("=")
+            if not sep or name not in data:
+                raise click.BadParameter(f"{item!r}: expected NAME=FILE with NAME one of {list(identities)}",
+                                         param_hint=f"--{task}-truth")  # fmt: skip
+            t = load_npz(path, required=("sources", "face"))
+            V = len(data[name][1]["face"][0])
+            if t["face"].ndim != 4 or t["face"].shape[0] != len(t["sources"]) or t["face"].shape[2:] != (V, 3):
+                raise InputError(path, f"face has shape {t['face'].shape}, expected (sources, T, {V}, 3)")
+            cross.setdefault(task, {})[name] = t
     parsed = [(m.split("=", 1)[0], m.split("=", 1)[1], mm) for m, mm in zip(models, model_metas)]
-    run_evaluation(parsed, data, out_dir, device=device, seed=seed, progress=progress)
+    run_evaluation(parsed, data, out_dir, device=device, seed=seed, progress=progress, truth=cross, rigs=rigs)
