@@ -16,6 +16,7 @@ include: "workflow/rules/voxelize.smk"
 include: "workflow/rules/project.smk"
 include: "workflow/rules/train.smk"
 include: "workflow/rules/evaluate.smk"
+include: "workflow/rules/infer.smk"
 
 
 rule all:
@@ -25,6 +26,7 @@ rule all:
         expand(rules.project_blendshapes.output.weights, identity=IDENTITIES),
         expand(rules.pretrain_mapping.output.report, identity=IDENTITIES),
         expand(rules.evaluate.output.table, table="main"),
+        rules.infer_summary.output.json,
 
 
 rule table1:

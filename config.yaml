@@ -7,6 +7,12 @@ experiments:
   variants: [CSWL]                # models trained and evaluated by `snakemake` (rule all)
   table1: [N, CS, CSL, CSW, CSWL, displacement, single, yang2022]  # `snakemake table1`
   single_identities: [id0, id1, id2]  # identities with their own single-identity models (single, yang2022)
+  infer:                          # inference examples per training identity (results/{identity}/infer/{task})
+    model: CSWL                   # the trained model that drives them
+    frames: 30                    # first frames of each test sequence
+    friction: 0.5                 # lip friction coefficient of the friction example
+    paralysis: left               # paralysed region of the paralysis example
+    osteotomy_scale: 1.1          # mandible scale about its hinge in the osteotomy example
 
 voxelize:
   spacing_mm: 6.0                 # cell edge length h [mm] (~3-5k hexes on the synthetic faces)

@@ -75,3 +75,35 @@ def test_friction_drags_the_other_block_along():
         face_b = W[8:] @ (x[1] - x[0])  # block B's vertices between the frames
         slide[mu] = float(np.abs(face_b[:, 1]).max())
     assert slide[0.8] > 1.5 * slide[0.0] + 1e-3, slide
+
+
+def test_contact_adjoint_matches_finite_differences():
+    """d(w . x)/dA through the contact-augmented equilibrium (fixed barrier stiffness, barrier active).
+
+    The base actuation is perturbed off the symmetric push: there the frictionless contact is a bifurcation point
+    (either sign of a tiny perturbation picks another branch, 0.07 mm apart) and has no derivative."""
+    from physface.layer import ContactLayerStats, simulate, simulate_contact
+
+    sim, A, W, faces = _pushing_blocks(stretch=1.03)
+    solver = ContactSolver(sim, W, faces, ContactConfig(dhat_mm=0.3, rtol=1e-10, max_iter=300,
+                                                        barrier_stiffness=10.0))  # fmt: skip
+    x0 = sim.mesh.nodes[None]
+    rng = np.random.default_rng(0)
+    sym = lambda d: 0.5 * (d + d.transpose(-1, -2))  # noqa: E731
+    Ab = A + 1e-3 * sym(torch.as_tensor(rng.normal(size=A.shape)))
+    dA = 0.01 * sym(torch.as_tensor(rng.normal(size=A.shape)))
+    w = torch.as_tensor(rng.normal(size=x0.shape))
+    A_ = Ab.clone().requires_grad_(True)
+    stats = ContactLayerStats()
+    x = simulate_contact(solver, A_, None, x0, stats)
+    assert stats.forward[0].n_collisions > 0 and stats.forward[0].converged
+    (w * x).sum().backward()
+    assert stats.backward[0]["converged"]
+    analytic = float((A_.grad * dA).sum())
+    L = lambda a: float((w * simulate_contact(solver, a, None, x0)).sum())  # noqa: E731
+    fd = (L(Ab + 1e-3 * dA) - L(Ab - 1e-3 * dA)) / 2e-3
+    assert abs(analytic - fd) < 1e-5 * abs(fd), (analytic, fd)
+    # the barrier term matters: the contact-free adjoint at the same state gives another gradient
+    A2 = Ab.clone().requires_grad_(True)
+    (w * simulate(sim, A2)).sum().backward()
+    assert abs(float((A2.grad * dA).sum()) - fd) > 1e-2 * abs(fd)

@@ -55,6 +55,36 @@ def test_table1_has_every_variant_and_the_rig(run):
     assert (run / "results/all/evaluate/main/tsne.png").stat().st_size > 1000
 
 
+def test_cross_identity_errors_for_every_multi_identity_model(run):
+    rows = list(csv.DictReader(open(run / "results/all/evaluate/table1/cross_identity.csv")))
+    got = {(r["model"], r["task"], r["target"], r["source"]) for r in rows}
+    multi = ("N", "CS", "CSL", "CSW", "CSWL", "displacement")
+    assert got == {(m, t, "id0", "id1") for m in multi for t in ("transfer", "retarget")}
+    for r in rows:
+        assert 0 < float(r["error_mm"]) < 20 and r["frames"] == "10"
+        base = r["own_style_error_mm"] if r["task"] == "transfer" else r["rig_error_mm"]
+        assert 0 < float(base) < 20
+    assert "| CSWL | transfer | 1 |" in (run / "results/all/evaluate/table1/table1.md").read_text()
+
+
+def test_inference_examples_are_intersection_free_with_ipc_and_show_each_effect(run):
+    summary = json.loads((run / "results/all/infer/summary.json").read_text())
+    assert set(summary) == {"id0", "id1", "id2"}
+    for ident, s in summary.items():
+        for task in ("reconstruct", "transfer", "retarget", "friction", "paralysis", "osteotomy"):
+            assert s[task]["ipc"]["intersecting_frames"] == 0, (ident, task)
+            assert s[task]["ipc"]["frames"] == s[task]["noipc"]["frames"] == 10
+        assert 0 < s["reconstruct"]["ipc"]["error_mm"] < 20
+        assert s["transfer"]["run"]["style"] == {{"id0": "id1", "id1": "id2", "id2": "id0"}[ident]: 1.0}
+        p = s["paralysis"]["effect"]
+        assert p["paralysed_ratio"] < p["healthy_ratio"]
+        o = s["osteotomy"]["effect"]
+        assert o["bone_shift_mm"] > 0 and o["chin_shift_mm"] > 0
+    assert "| id0 | reconstruct | 10 |" in (run / "results/all/infer/summary.md").read_text()
+    anim = np.load(run / "results/id0/infer/reconstruct/anim.npz")
+    assert anim["face"].shape[0] == 10 and (run / "results/id0/infer/reconstruct/anim.exr").is_file()
+
+
 def test_training_logs_and_a_rerun_has_nothing_to_do(run):
     log = json.loads((run / "results/all/train_actuation/CSWL/train_log.json").read_text())
     assert len(log) == 3 and all(r["pd_iterations"] > 0 for r in log)

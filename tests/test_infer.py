@@ -91,12 +91,29 @@ def test_infer_cli_writes_every_export_and_refuses_bad_input(trained, tmp_path):
     assert report["ipc"]["intersecting_frames"] == 0 and report["noipc"]["frames"] == 3
     assert len(list((out / "frames").glob("*.obj"))) == 3 and (out / "anim.exr").is_file()
     assert (out / "strip.png").stat().st_size > 1000
+    # the first 2 frames against a reference: the error is the mean distance to it, per run
+    from physface.io import save_npz
+
+    neutral = trained[0][1].frames_face[0]
+    save_npz(tmp_path / "ref.npz", {"face": np.stack([neutral] * 3)})
+    r = CliRunner().invoke(main, [*base, "--style", "b", "--weights", str(tmp_path / "w.npz"), "--frames", "2",
+                                  "--reference", str(tmp_path / "ref.npz"),
+                                  "--out-dir", str(tmp_path / "o2")])  # fmt: skip
+    assert r.exit_code == 0, r.output
+    rep = json.loads((tmp_path / "o2/report.json").read_text())
+    for key, name in (("ipc", "anim"), ("noipc", "anim_noipc")):
+        a = np.load(tmp_path / f"o2/{name}.npz")
+        assert a["face"].shape[0] == 2 and a["jaw"].shape == (2, 4, 4) and not a["intersecting"].any()
+        assert abs(rep[key]["error_mm"] - np.linalg.norm(a["face"] - neutral, axis=-1).mean()) < 1e-9
+    assert rep["run"]["frames"] == 2 and rep["run"]["style"] == {"b": 1.0}
     bad = {
         "sum": (["--style", "a:0.5,b:0.2", "--weights", str(tmp_path / "w.npz")], "sum to 1"),
         "name": (["--style", "zz", "--weights", str(tmp_path / "w.npz")], "unknown style"),
         "K": (["--style", "a", "--weights", str(tmp_path / "w3.npz")], "(T,2)"),
         "mask": (["--style", "a", "--weights", str(tmp_path / "w.npz"), "--paralysis", str(tmp_path / "mask.npz")],
                  "out of range"),
+        "ref": (["--style", "a", "--weights", str(tmp_path / "w.npz"), "--reference", str(tmp_path / "w.npz")],
+                "missing key(s) face"),
     }  # fmt: skip
     for name, (args, msg) in bad.items():
         target = tmp_path / f"bad_{name}"

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.sparse as sp
@@ -69,6 +69,8 @@ class ContactStats:
     barrier_stiffness: float
     seconds: float
     converged: bool
+    state: object = field(default=None, repr=False)
+    """With ``solve(keep_state=True)``: (Equilibrium, barrier Hessian on the proxy) at the result, for the adjoint."""
 
 
 class ContactSolver:
@@ -137,11 +139,13 @@ class ContactSolver:
 
     # ------------------------------------------------------------------ solve
     def solve(
-        self, A: torch.Tensor, bone_targets: torch.Tensor | None, x0: np.ndarray, x_prev: np.ndarray | None = None
+        self, A: torch.Tensor, bone_targets: torch.Tensor | None, x0: np.ndarray, x_prev: np.ndarray | None = None,
+        keep_state: bool = False,
     ) -> tuple[np.ndarray, ContactStats]:
         """Contact-aware equilibrium of one frame: A (1,H,8,3,3), bone targets (1,B,3) or None, x0 (N,3).
 
         ``x_prev`` (N,3), the previous frame's result, anchors the lagged friction (when friction > 0).
+        ``keep_state`` keeps what :meth:`adjoint` needs in ``stats.state``.
         """
         ipctk, sim, cfg = self.ipctk, self.sim, self.config
         t0 = time.perf_counter()
@@ -185,10 +189,7 @@ class ContactSolver:
                 break
             eq = Equilibrium(x=torch.as_tensor(x, device=sim.device)[None], A=Ac, F=F, R=R)
             sim._prepare_adjoint(eq)
-            HB = kappa * self.barrier.hessian(collisions, self.mesh, P, ipctk.PSDProjectionMethod.CLAMP)
-            if friction is not None:
-                U = np.asfortranarray(P - friction[1])
-                HB = HB + self.friction.hessian(friction[0], self.mesh, U, ipctk.PSDProjectionMethod.CLAMP)
+            HB = self._barrier_hessian(P, kappa, collisions, friction)
             d = self._newton_direction(eq, HB, g, min(0.5, np.sqrt(res)))
             dx = np.zeros_like(x)
             dx[self.free] = d
@@ -205,7 +206,8 @@ class ContactSolver:
                 cn.build(self.mesh, Pn, cfg.dhat_mm)
                 En, gEn, Fn, Rn = energy(xn, R)
                 Bn = self._barrier(Pn, kappa, cn, friction, gradient=False)[0]
-                if En + Bn <= total + 1e-4 * step * slope:
+                # Armijo, up to the round-off of the total energy (near the solution its decrease is below it)
+                if En + Bn <= total + 1e-4 * step * slope + 1e-12 * abs(total):
                     accepted = True
                     break
                 step *= 0.5
@@ -218,15 +220,48 @@ class ContactSolver:
                 kappa = ipctk.update_barrier_stiffness(dmin_prev, dmin, kappa_max, kappa, self.bbox_diagonal)
                 dmin_prev = dmin
         dmin = float(np.sqrt(collisions.compute_minimum_distance(self.mesh, P))) if len(collisions) else np.inf
+        state = None
+        if keep_state:
+            eq = Equilibrium(x=torch.as_tensor(x, device=sim.device)[None], A=Ac, F=F, R=R)
+            state = (eq, self._barrier_hessian(P, kappa, collisions, friction, project=False))
         stats = ContactStats(iterations=it, residual=res, min_distance_mm=dmin, n_collisions=len(collisions),
                              barrier_stiffness=float(kappa), seconds=time.perf_counter() - t0,
-                             converged=converged)  # fmt: skip
+                             converged=converged, state=state)  # fmt: skip
         return x, stats
 
-    def _newton_direction(self, eq: Equilibrium, HB: sp.spmatrix, g: np.ndarray, forcing: float) -> np.ndarray:
-        """Truncated PCG on (K - Delta + Wc^T HB Wc) d = -g (free DOFs, (n_free,3)), K^-1 preconditioner."""
-        sim = self.sim
-        free = self.free
+    def _barrier_hessian(self, P, kappa, collisions, friction=None, project: bool = True) -> sp.spmatrix:
+        """Hessian (3Vc,3Vc) of the barrier (+ lagged friction) on the proxy vertices, PSD-projected per
+        collision (Newton directions) or exact (``project=False``: the adjoint)."""
+        ipctk = self.ipctk
+        method = ipctk.PSDProjectionMethod.CLAMP if project else ipctk.PSDProjectionMethod.NONE
+        HB = kappa * self.barrier.hessian(collisions, self.mesh, P, method)
+        if friction is not None:
+            U = np.asfortranarray(P - friction[1])
+            HB = HB + self.friction.hessian(friction[0], self.mesh, U, method)
+        return HB
+
+    def adjoint(self, state, g: np.ndarray, rtol: float = 1e-8, max_iter: int = 1000) -> tuple[np.ndarray, dict]:
+        """Adjoint of the contact-augmented equilibrium: ``(H + Wc^T HB Wc) lam = g`` on the free DOFs.
+
+        ``state`` from ``solve(keep_state=True)``; g (N,3) the upstream gradient on the nodes. H is the
+        simulator's Hessian (the PD system plus the projection term), HB the exact barrier Hessian: the
+        equilibrium grad E(x; A, p) + grad B(x) = 0 depends on A and p through E only, so the parameter
+        gradients are the simulator's (:meth:`ShapeTargetingSim.parameter_gradients`) for this lam.
+        Returns lam (N,3) and {iterations, residual, converged}.
+        """
+        eq, HB = state
+        self.sim._prepare_adjoint(eq)
+        gf = np.asarray(g, np.float64)[self.free]
+        lam, its, rel = self._pcg(eq, HB, gf, rtol, max_iter)
+        out = np.zeros((self.sim.N, 3))
+        out[self.free] = lam
+        return out, {"iterations": its, "residual": rel, "converged": bool(rel <= rtol)}
+
+    def _pcg(self, eq: Equilibrium, HB: sp.spmatrix, b: np.ndarray, rtol: float, max_iter: int):
+        """PCG on (K - Delta + Wc^T HB Wc) d = b (free DOFs, (n_free,3)) with the prefactored K as preconditioner.
+        Stops at ||r|| <= rtol ||b||, or on negative curvature (keeping the iterate so far, or the preconditioned
+        right-hand side when there is none). Returns (d, iterations, relative residual)."""
+        sim, free = self.sim, self.free
 
         def H(v: np.ndarray) -> np.ndarray:
             vt = torch.as_tensor(v, device=sim.device)[None]
@@ -240,27 +275,33 @@ class ContactSolver:
         def Kinv(r: np.ndarray) -> np.ndarray:
             return sim._solve(torch.as_tensor(r, device=sim.device)[None])[0].cpu().numpy()
 
-        d = np.zeros_like(g)
-        r = -g
+        d = np.zeros_like(b)
+        r = b.copy()
         z = Kinv(r)
         q = z.copy()
         rz = float((r * z).sum())
-        gnorm = float(np.linalg.norm(g))
-        for k in range(self.config.cg_max_iter):
+        bnorm = max(float(np.linalg.norm(b)), 1e-300)
+        rel = 1.0
+        for k in range(max_iter):
             Hq = H(q)
             qHq = float((q * Hq).sum())
-            if qHq <= 0:  # negative curvature: keep what we have (or the preconditioned gradient)
-                return d if k else z
+            if qHq <= 0:  # negative curvature: keep what we have (or the preconditioned right-hand side)
+                return (d if k else z), k, rel
             alpha = rz / qHq
             d += alpha * q
             r -= alpha * Hq
-            if np.linalg.norm(r) <= forcing * gnorm:
-                break
+            rel = float(np.linalg.norm(r)) / bnorm
+            if rel <= rtol:
+                return d, k + 1, rel
             z = Kinv(r)
             rz_new = float((r * z).sum())
             q = z + (rz_new / rz) * q
             rz = rz_new
-        return d
+        return d, max_iter, rel
+
+    def _newton_direction(self, eq: Equilibrium, HB: sp.spmatrix, g: np.ndarray, forcing: float) -> np.ndarray:
+        """Truncated PCG on (K - Delta + Wc^T HB Wc) d = -g (free DOFs, (n_free,3)), K^-1 preconditioner."""
+        return self._pcg(eq, HB, -g, forcing, self.config.cg_max_iter)[0]
 
 
 def solve_sequence(solver: ContactSolver, A: torch.Tensor, bone_targets: torch.Tensor | None, x0: np.ndarray,

@@ -102,11 +102,13 @@ def lip_proxy(W_face: sp.spmatrix, faces: np.ndarray, lip_mask: np.ndarray):
 
 @dataclass
 class Animation:
-    """face (T,V,3) [mm]; nodes (T,N,3) [mm]; per-frame stats (arrays of length T)."""
+    """face (T,V,3) [mm]; nodes (T,N,3) [mm]; per-frame stats (arrays of length T); jaw (T,4,4) world mandible
+    transforms the model generated."""
 
     face: np.ndarray
     nodes: np.ndarray
     stats: dict
+    jaw: np.ndarray | None = None
 
 
 def animate(trainer: Trainer, weights: np.ndarray, style: torch.Tensor, cfg: InferConfig, ipc: bool = False,
@@ -126,11 +128,12 @@ def animate(trainer: Trainer, weights: np.ndarray, style: torch.Tensor, cfg: Inf
         mask = torch.as_tensor(cfg.paralysis_strength * gauss_point_mask(paralysis, face0, gp), device=trainer.device)
     out = {}
     with torch.no_grad():
-        nodes, its, secs = [], [], []
+        nodes, its, secs, jaws = [], [], [], []
         prev = None
         for s in tqdm(range(0, T, cfg.batch), desc="infer", disable=not progress):
             fr = slice(s, min(T, s + cfg.batch))
-            A, _, _, targets = trainer.constraints(0, W[fr], S[fr], mask)
+            A, _, jaw, targets = trainer.constraints(0, W[fr], S[fr], mask)
+            jaws.append(jaw.double().cpu().numpy())
             t0 = time.perf_counter()
             x, info, _ = p.sim.forward(A, targets, x0=None if prev is None else prev.expand(A.shape[0], -1, -1))
             secs += [(time.perf_counter() - t0) / A.shape[0]] * A.shape[0]
@@ -138,8 +141,9 @@ def animate(trainer: Trainer, weights: np.ndarray, style: torch.Tensor, cfg: Inf
             nodes.append(x)
             prev = x[-1:]
         x = torch.cat(nodes)
+        jaws = np.concatenate(jaws)
         out["noipc"] = Animation(face=trainer.embed_face(0, x).cpu().numpy(), nodes=x.cpu().numpy(),
-                                 stats={"iterations": np.array(its), "seconds": np.array(secs)})  # fmt: skip
+                                 stats={"iterations": np.array(its), "seconds": np.array(secs)}, jaw=jaws)  # fmt: skip
         if ipc:
             if lip_mask is None:
                 raise ValueError("IPC needs the lip mask (capture meta.npz)")
@@ -158,7 +162,7 @@ def animate(trainer: Trainer, weights: np.ndarray, style: torch.Tensor, cfg: Inf
             out["ipc"] = Animation(face=np.stack([Wf @ xt for xt in xi]), nodes=xi,
                                    stats={k: np.array([getattr(s_, k) for s_ in st]) for k in
                                           ("iterations", "residual", "min_distance_mm", "n_collisions", "seconds",
-                                           "converged")})  # fmt: skip
+                                           "converged")}, jaw=jaws)  # fmt: skip
     return out
 
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, field
 
+import numpy as np
 import torch
 
 from .sim import ShapeTargetingSim, SolveInfo
@@ -71,3 +72,50 @@ def sym_from6(a6: torch.Tensor) -> torch.Tensor:
     """(..., 6) -> symmetric (..., 3, 3), order (xx, yy, zz, yz, xz, xy)."""
     xx, yy, zz, yz, xz, xy = a6.unbind(-1)
     return torch.stack([xx, xy, xz, xy, yy, yz, xz, yz, zz], dim=-1).reshape(*a6.shape[:-1], 3, 3)
+
+
+class _ContactFunction(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx, A, bone_targets, x0, solver, stats: ContactLayerStats):
+        xs, states = [], []
+        for t in range(A.shape[0]):
+            p = None if bone_targets is None else bone_targets[t : t + 1].detach()
+            x, st = solver.solve(A[t : t + 1].detach(), p, x0[t], x_prev=x0[t], keep_state=True)
+            xs.append(x)
+            states.append(st.state)
+            st.state = None
+            stats.forward.append(st)
+        ctx.solver, ctx.states, ctx.stats = solver, states, stats
+        ctx.has_p = bone_targets is not None
+        return torch.as_tensor(np.stack(xs), dtype=A.dtype, device=A.device)
+
+    @staticmethod
+    def backward(ctx, gx):
+        solver, sim = ctx.solver, ctx.solver.sim
+        gAs, gps = [], []
+        for t, state in enumerate(ctx.states):
+            lam, info = solver.adjoint(state, gx[t].detach().cpu().numpy(), rtol=sim.config.adjoint_rtol)
+            ctx.stats.backward.append(info)
+            lam_t = torch.as_tensor(lam, dtype=sim.dtype, device=sim.device)[None]
+            gA, gp = sim.parameter_gradients(state[0], lam_t, p_given=ctx.has_p)
+            gAs.append(gA)
+            gps.append(gp)
+        gp = torch.cat(gps) if ctx.has_p else None
+        return torch.cat(gAs), gp, None, None, None
+
+
+@dataclass
+class ContactLayerStats:
+    """Filled by :func:`simulate_contact`: per frame the ContactStats of the forward and the adjoint info."""
+
+    forward: list = field(default_factory=list)
+    backward: list = field(default_factory=list)
+
+
+def simulate_contact(solver, A: torch.Tensor, bone_targets: torch.Tensor | None, x0: np.ndarray,
+                     stats: ContactLayerStats | None = None) -> torch.Tensor:  # fmt: skip
+    """Contact-aware equilibria x (T,N,3) [mm] of :class:`physface.contact.ContactSolver`, frame by frame, each
+    started from the collision-free state x0[t] (T,N,3); differentiable with respect to A and the bone targets
+    through the adjoint of the contact-augmented equilibrium (the differentiable collision of the paper's
+    Fig. 16)."""
+    return _ContactFunction.apply(A, bone_targets, x0, solver, stats if stats is not None else ContactLayerStats())

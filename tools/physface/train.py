@@ -294,8 +294,8 @@ class Trainer:
         self.step += 1
         record.update(terms, lipschitz=float(lip.detach()), pd_iterations=float(np.mean(pd_its)) if pd_its else 0.0,
                       seconds_forward=t_fwd, seconds_backward=t_bwd, seconds_sim_forward=t_sim_fwd,
-                      seconds_sim_backward=t_sim_bwd,
-                      seconds_network=t_fwd - t_sim_fwd + t_bwd - t_sim_bwd, seconds=time.perf_counter() - t0)  # fmt: skip
+                      seconds_sim_backward=t_sim_bwd, seconds_network=t_fwd - t_sim_fwd + t_bwd - t_sim_bwd,
+                      seconds=time.perf_counter() - t0)  # fmt: skip
         self.history.append(record)
         return record
 

@@ -143,3 +143,45 @@ def evaluate_args(inputs, table):
     for name, model, meta in zip(models, inputs["models"], inputs["model_metas"]):
         args += f" --model {name}={model} --model-meta {meta}"
     return args
+
+
+# ---------------------------------------------------------------- inference (infer.smk)
+INFER = config["experiments"]["infer"]
+INFER_TASKS = ("reconstruct", "transfer", "retarget", "friction", "paralysis", "osteotomy")
+# training identities (they have style codes); each borrows the next one's style or blendweights
+INFER_IDENTITIES = TRAIN_IDENTITIES if INFER["model"] not in SINGLE_VARIANTS else []
+
+
+def infer_partner(identity):
+    return TRAIN_IDENTITIES[(TRAIN_IDENTITIES.index(identity) + 1) % len(TRAIN_IDENTITIES)]
+
+
+def infer_inputs(wildcards):
+    ident, task = wildcards.identity, wildcards.task
+    files = {k: identity_inputs(ident)[k] for k in ("hexmesh", "embedding", "meta", "mapping", "mapping_meta")}
+    files["model"] = expand(rules.train_actuation.output.model, model=INFER["model"])[0]
+    files["model_meta"] = expand(rules.train_actuation.output.meta, model=INFER["model"])[0]
+    source = infer_partner(ident) if task == "retarget" else ident
+    files["weights"] = identity_inputs(source)["weights"]
+    files["test"] = identity_inputs(ident)["test"]
+    return files
+
+
+def infer_args(wildcards, input):
+    ident, task = wildcards.identity, wildcards.task
+    style = infer_partner(ident) if task == "transfer" else ident
+    args = (
+        f"--model {input.model} --model-meta {input.model_meta} --identity {ident} --hexmesh {input.hexmesh}"
+        f" --embedding {input.embedding} --meta {input.meta} --mapping {input.mapping}"
+        f" --mapping-meta {input.mapping_meta} --style {style} --weights {input.weights}"
+        f" --weights-key test_weights --frames {INFER['frames']} --ipc"
+    )
+    if task != "retarget":  # the identity's own test curves: its capture is the reference
+        args += f" --reference {input.test}"
+    if task == "friction":
+        args += f" --friction {INFER['friction']}"
+    if task == "paralysis":
+        args += f" --paralysis {INFER['paralysis']}"
+    if task == "osteotomy":
+        args += f" --osteotomy-scale {INFER['osteotomy_scale']}"
+    return args

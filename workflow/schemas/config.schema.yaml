@@ -440,6 +440,39 @@ properties:
         type: array
         items: {type: string}
         default: []
+      infer:
+        description: >-
+          The inference examples of the DAG, per training identity (rule infer_summary): its test sequence
+          reconstructed, in the next identity's style (transfer), driven by the next identity's blendweights
+          (retarget), with lip friction, with one side paralysed and with a scaled mandible; all with and
+          without IPC.
+        type: object
+        additionalProperties: false
+        default: {}
+        properties:
+          model:
+            description: Trained model that drives them (a multi-identity variant).
+            enum: [N, CS, CSL, CSW, CSWL]
+            default: CSWL
+          frames:
+            description: First frames of each test sequence used.
+            type: integer
+            minimum: 1
+            default: 30
+          friction:
+            description: Lip friction coefficient of the friction example.
+            type: number
+            minimum: 0
+            default: 0.5
+          paralysis:
+            description: Paralysed region of the paralysis example.
+            enum: [left, right, upper, lower]
+            default: left
+          osteotomy_scale:
+            description: Scale of the mandible about its hinge in the osteotomy example.
+            type: number
+            exclusiveMinimum: 0
+            default: 1.1
   train_actuation:
     description: Multi-identity actuation training (physface train-actuation; TrainConfig).
     type: object

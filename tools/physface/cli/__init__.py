@@ -21,6 +21,7 @@ COMMANDS = {
     "train-actuation": "train_actuation",
     "evaluate": "evaluate",
     "infer": "infer",
+    "infer-summary": "infer_summary",
 }
 
 

@@ -31,6 +31,9 @@ log = logging.getLogger("physface.infer")
     help="Blendweights: a weights.npz of any identity (retargeting) or an npz with 'weights' (T,K).",
 )
 @click.option("--weights-key", default=None, help="Key of the blendweights in --weights [test_weights/weights].")
+@click.option("--frames", type=click.IntRange(min=1), default=None, help="Use the first N frames only [all].")
+@click.option("--reference", type=click.Path(dir_okay=False), default=None,
+              help="Captured faces to compare with (an npz with 'face' (T,V,3), e.g. capture/test.npz).")
 @click.option("--ipc/--no-ipc", default=True, show_default=True, help="Contact-aware solve on the lips.")
 @click.option("--friction", type=float, default=None, help="Lip friction coefficient (overrides the config).")
 @click.option("--paralysis", default=None, help="Region (left/right/upper/lower) or an npz with 'vertices'.")
@@ -45,8 +48,8 @@ log = logging.getLogger("physface.infer")
 @click.option("--out-dir", required=True, type=click.Path(file_okay=False), help="Output folder.")
 @common_options
 def command(model, model_meta, identity, hexmesh, embedding, meta, mapping, mapping_meta, style, weights,
-            weights_key, ipc, friction, paralysis, osteotomy_scale, config_json, fps, out_dir, device, seed,
-            progress):  # fmt: skip
+            weights_key, frames, reference, ipc, friction, paralysis, osteotomy_scale, config_json, fps, out_dir,
+            device, seed, progress):  # fmt: skip
     """Animate an identity with a trained model: its geometry, a (blended) style, any blendweight sequence.
 
     Writes anim.npz (with --ipc the contact-aware result; anim_noipc.npz beside it), an OBJ sequence,
@@ -78,6 +81,19 @@ def command(model, model_meta, identity, hexmesh, embedding, meta, mapping, mapp
     K = json.loads(Path(model_meta).read_text())["network"]["n_expressions"]
     target, lip_mask, meta_arrays = load_target(identity, hexmesh, embedding, meta, mapping, mapping_meta, K)
     w = load_weights(weights, weights_key, K)
+    if frames is not None:
+        w = w[:frames]
+    ref = None
+    if reference is not None:
+        ref = load_npz(reference, required=("face",))["face"]
+        V = len(target.embedding["face"].hex)
+        if ref.ndim != 3 or ref.shape[1:] != (V, 3) or len(ref) < len(w):
+            raise InputError(reference, f"face must be (T>={len(w)},{V},3) to match the weights and the identity, "
+                                        f"got {ref.shape}")  # fmt: skip
+        ref = ref[: len(w)]
+    run = {"identity": identity, "style": blend, "weights": str(weights), "weights_key": weights_key,
+           "frames": len(w), "ipc": bool(ipc), "friction": friction, "paralysis": paralysis,
+           "osteotomy_scale": osteotomy_scale}  # fmt: skip
     inf = Trainer.for_inference(model, model_meta, target, device=device)
     if osteotomy_scale is not None:
         from ..infer import apply_osteotomy
@@ -85,7 +101,8 @@ def command(model, model_meta, identity, hexmesh, embedding, meta, mapping, mapp
         if "jaw_origin" not in meta_arrays:
             raise InputError(meta, "holds no jaw_origin, needed to scale the mandible about its hinge")
         try:
-            apply_osteotomy(inf, osteotomy_scale, meta_arrays["jaw_origin"])
+            run["osteotomy_shift_mm"] = apply_osteotomy(inf, osteotomy_scale, meta_arrays["jaw_origin"])
+            run["osteotomy_about"] = np.asarray(meta_arrays["jaw_origin"], float).tolist()
         except ValueError as exc:
             raise click.BadParameter(str(exc), param_hint="--osteotomy-scale") from exc
     try:
@@ -107,29 +124,36 @@ def command(model, model_meta, identity, hexmesh, embedding, meta, mapping, mapp
             except ValueError as exc:
                 raise click.BadParameter(str(exc), param_hint="--paralysis") from exc
     anims = animate(inf, w, code.detach(), cfg, ipc=ipc, lip_mask=lip_mask, paralysis=para, progress=progress)
-    write_outputs(Path(out_dir), anims, inf, lip_mask, fps)
+    if para is not None:
+        run["paralysis_vertices"] = int(para.sum())
+    write_outputs(Path(out_dir), anims, inf, lip_mask, fps, reference=ref, run=run)
 
 
-def write_outputs(out_dir: Path, anims: dict, inf, lip_mask, fps: float) -> None:
+def write_outputs(out_dir: Path, anims: dict, inf, lip_mask, fps: float, reference=None, run=None) -> None:
     from ..export import render_strip, write_obj_sequence, write_vertex_animation
     from ..infer import count_intersecting_frames
-    from ..io import save_npz
+    from ..io import atomic_path, save_npz
 
     faces = inf.ids[0].data.faces
     neutral = inf.ids[0].neutral.cpu().numpy()
-    report = {}
+    report = {"run": run or {}}
     for key, anim in anims.items():
         name = "anim" if (key == "ipc" or "ipc" not in anims) else "anim_noipc"
         stats = {f"stat_{k}": np.asarray(v) for k, v in anim.stats.items()}
-        save_npz(out_dir / f"{name}.npz", {"face": anim.face, "faces": faces, "nodes": anim.nodes, **stats})
+        extra = {} if anim.jaw is None else {"jaw": anim.jaw}
         bad = count_intersecting_frames(anim.face, faces, lip_mask)
+        save_npz(out_dir / f"{name}.npz", {"face": anim.face, "faces": faces, "neutral": neutral, "nodes": anim.nodes,
+                                           **extra, "intersecting": bad, **stats})  # fmt: skip
         report[key] = {"frames": len(anim.face), "intersecting_frames": int(bad.sum()),
                        "seconds_per_frame": float(np.mean(anim.stats["seconds"]))}  # fmt: skip
+        if reference is not None:
+            report[key]["error_mm"] = float(np.linalg.norm(anim.face - reference, axis=-1).mean())
         if key == "ipc":
             report[key]["min_distance_mm"] = float(np.min(anim.stats["min_distance_mm"]))
     final = anims.get("ipc", anims["noipc"])
     write_obj_sequence(out_dir / "frames", final.face, faces)
     write_vertex_animation(out_dir / "anim.exr", final.face, neutral, fps=fps)
     render_strip(out_dir / "strip.png", final.face, faces)
-    (out_dir / "report.json").write_text(json.dumps(report, indent=2))
+    with atomic_path(out_dir / "report.json") as tmp:
+        tmp.write_text(json.dumps(report, indent=2))
     log.info("wrote %s: %s", out_dir, report)

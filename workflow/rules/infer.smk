@@ -1,0 +1,63 @@
+# Inference (paper 4.4, 5.2-5.4): the trained model drives each training identity with and without IPC contact.
+# Needs: the model of experiments.infer.model and, per identity, its lattice, embedding, meta, mapping,
+#        blendweights and test capture (and a partner identity's blendweights or style).
+# Makes: results/{identity}/infer/{task}/{anim.npz, anim_noipc.npz, anim.exr, anim.json, strip.png, frames/,
+#        report.json} for the tasks reconstruct, transfer, retarget, friction, paralysis, osteotomy, and
+#        results/all/infer/{summary.json, summary.md} (intersections, time per frame, IPC error change, effects).
+
+
+wildcard_constraints:
+    task="|".join(INFER_TASKS),
+
+
+rule infer:
+    input:
+        unpack(infer_inputs),
+    output:
+        anim="results/{identity}/infer/{task}/anim.npz",
+        report="results/{identity}/infer/{task}/report.json",
+    log:
+        "logs/infer/{identity}/{task}.log",
+    benchmark:
+        "benchmarks/infer/{identity}/{task}.tsv"
+    conda:
+        "../envs/physface.yaml"
+    resources:
+        mem_mb=4000,
+        runtime=60,
+    params:
+        args=lambda wildcards, input: infer_args(wildcards, input),
+        config=stage_json("infer"),
+        out_dir=lambda wildcards, output: os.path.dirname(output.anim),
+        seed=config["seed"],
+    shell:
+        "physface infer {params.args} --config '{params.config}' --seed {params.seed}"
+        " --out-dir {params.out_dir} --no-progress 2> {log}"
+
+
+rule infer_summary:
+    input:
+        reports=expand(
+            "results/{identity}/infer/{task}/report.json",
+            identity=INFER_IDENTITIES,
+            task=INFER_TASKS,
+        ),
+        meta=expand(rules.synth.output.meta, identity=INFER_IDENTITIES),
+        mandible=expand(rules.synth.output.mandible, identity=INFER_IDENTITIES),
+        test=expand(rules.synth.output.test, identity=INFER_IDENTITIES),
+    output:
+        json="results/all/infer/summary.json",
+        md="results/all/infer/summary.md",
+    log:
+        "logs/infer/summary.log",
+    benchmark:
+        "benchmarks/infer/summary.tsv"
+    conda:
+        "../envs/physface.yaml"
+    params:
+        args=lambda wildcards, input: " ".join(
+            f"--identity {i} --infer-dir results/{i}/infer --meta {m} --mandible {b} --test {t}"
+            for i, m, b, t in zip(INFER_IDENTITIES, input.meta, input.mandible, input.test)
+        ),
+    shell:
+        "physface infer-summary {params.args} --out-json {output.json} --out-md {output.md} --no-progress 2> {log}"
