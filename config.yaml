@@ -117,6 +117,16 @@ train_actuation:
     rtol: 1.0e-5
     adjoint_rtol: 1.0e-5
 
+finetune_contact:                 # fine-tuning of experiments.infer.model with IPC in the loop (Fig. 16)
+  steps: 20                       # optimizer steps
+  lr: 1.0e-4                      # Adam learning rate at the start (cosine decay)
+  lr_final: 1.0e-5                # learning rate at the last step
+  identities_per_step: 2          # identities in one step's batch
+  frames_per_identity: 2          # frames per identity in one step's batch
+  checkpoint_every: 5             # steps between checkpoints
+  log_every: 1                    # steps between loss lines
+  contact: null                   # ContactConfig of the training solves (null: the infer section's)
+
 infer:
   batch: 8                        # frames solved together without contact
   contact:                        # IPC settings (ContactConfig)

@@ -82,7 +82,7 @@ def test_contact_adjoint_matches_finite_differences():
 
     The base actuation is perturbed off the symmetric push: there the frictionless contact is a bifurcation point
     (either sign of a tiny perturbation picks another branch, 0.07 mm apart) and has no derivative."""
-    from physface.layer import ContactLayerStats, simulate, simulate_contact
+    from physface.layer import LayerStats, simulate, simulate_contact
 
     sim, A, W, faces = _pushing_blocks(stretch=1.03)
     solver = ContactSolver(sim, W, faces, ContactConfig(dhat_mm=0.3, rtol=1e-10, max_iter=300,
@@ -94,11 +94,11 @@ def test_contact_adjoint_matches_finite_differences():
     dA = 0.01 * sym(torch.as_tensor(rng.normal(size=A.shape)))
     w = torch.as_tensor(rng.normal(size=x0.shape))
     A_ = Ab.clone().requires_grad_(True)
-    stats = ContactLayerStats()
+    stats = LayerStats()
     x = simulate_contact(solver, A_, None, x0, stats)
-    assert stats.forward[0].n_collisions > 0 and stats.forward[0].converged
+    assert stats.contact[0].n_collisions > 0 and stats.contact[0].converged
     (w * x).sum().backward()
-    assert stats.backward[0]["converged"]
+    assert stats.backward["contact"][0]["converged"]
     analytic = float((A_.grad * dA).sum())
     L = lambda a: float((w * simulate_contact(solver, a, None, x0)).sum())  # noqa: E731
     fd = (L(Ab + 1e-3 * dA) - L(Ab - 1e-3 * dA)) / 2e-3

@@ -85,3 +85,29 @@ def test_single_identity_variants_refuse_several_identities(identities):
         Trainer(identities, _config(variant="single"))
     tr = Trainer(identities[:1], _config(variant="yang2022", steps=1))
     assert np.isfinite(tr.train_step()["position"])
+
+
+def test_contact_fine_tuning_steps_through_the_contact_layer(identities, tmp_path):
+    """train with contact from a trained model: the frames are solved by IPC (their states cached and
+    intersection-free) and the step moves the weights; a model without lip masks is refused."""
+    from dataclasses import replace as dc_replace
+
+    from physface.train import run_training
+
+    base = Trainer(identities, _config(steps=1))
+    base.train_step()
+    torch.save(base.model.state_dict(), tmp_path / "m.pt")
+    (tmp_path / "m.json").write_text(__import__("json").dumps(base.meta()))
+    with_lips = [dc_replace(d, lip_mask=np.ones(len(d.frames_face[0]), bool)) for d in identities]
+    cfg = _config(steps=2, contact={"dhat_mm": 0.1}, lr=1e-3, lr_final=1e-3)
+    tr = run_training(with_lips, cfg, "cpu", tmp_path / "o.pt", tmp_path / "o.json", tmp_path / "log.json",
+                      tmp_path / "ck.pt", init_model=tmp_path / "m.pt", init_meta=tmp_path / "m.json")  # fmt: skip
+    assert all(np.isfinite(r["position"]) and r["pd_iterations"] > 0 for r in tr.history)
+    p = tr.ids[0]
+    moved = np.abs(p.contact_cache - p.data.hexmesh.nodes).reshape(len(p.contact_cache), -1).max(1)
+    assert (moved > 0).any() and not any(p.contact.has_intersections(x) for x in p.contact_cache)
+    start = torch.load(tmp_path / "m.pt", weights_only=True)
+    end = torch.load(tmp_path / "o.pt", weights_only=True)
+    assert max(float((start[k] - end[k]).abs().max()) for k in start) > 0
+    with pytest.raises(ValueError, match="lip mask"):
+        Trainer(identities, cfg)

@@ -32,3 +32,8 @@ train_actuation:
   checkpoint_every: 2
   log_every: 1
   network: {style_dim: 4, code_width: 16, width: 32, depth: 2}
+
+finetune_contact:
+  steps: 2
+  frames_per_identity: 1
+  checkpoint_every: 1

@@ -125,7 +125,7 @@ def _load_run(folder) -> tuple[dict, dict, dict | None]:
     return report, anim, noipc
 
 
-TASKS = ("reconstruct", "transfer", "retarget", "friction", "paralysis", "osteotomy")
+TASKS = ("reconstruct", "transfer", "retarget", "friction", "paralysis", "osteotomy", "finetuned")
 
 
 def summarize_identity(infer_dir, lip_mask: np.ndarray, mandible: tuple[np.ndarray, np.ndarray],
@@ -151,6 +151,10 @@ def summarize_identity(infer_dir, lip_mask: np.ndarray, mandible: tuple[np.ndarr
         out["capture_intersecting_frames"] = int(count_intersecting_frames(test_face[:T], faces, lip_mask).sum())
     if "ipc" in rep and "error_mm" in rep.get("noipc", {}):
         out["reconstruct"]["error_change_mm"] = rep["ipc"]["error_mm"] - rep["noipc"]["error_mm"]
+        if "finetuned" in runs and "error_mm" in runs["finetuned"][0].get("ipc", {}):
+            # the paper's Fig. 16: (a) before IPC, (b) with IPC, (c) fine-tuned with IPC, then solved with IPC
+            out["fig16"] = {"before_ipc_mm": rep["noipc"]["error_mm"], "with_ipc_mm": rep["ipc"]["error_mm"],
+                            "finetuned_with_ipc_mm": runs["finetuned"][0]["ipc"]["error_mm"]}  # fmt: skip
     neutral = ref["neutral"]
     upper, lower = lip_halves(neutral, lip_mask)
     if "friction" in runs:
@@ -200,6 +204,11 @@ def summary_markdown(summary: dict) -> str:
                        f"{get(r, 'noipc', 'seconds_per_frame')} / {get(r, 'ipc', 'seconds_per_frame')} | "
                        f"{get(r, 'noipc', 'error_mm')} / {get(r, 'ipc', 'error_mm')} | "
                        f"{get(r, 'ipc', 'min_distance_mm', fmt='{:.4f}')} |")  # fmt: skip
+    out += ["", "| Identity | Error mm before IPC (a) | with IPC (b) | fine-tuned with IPC (c) |", "|---|---|---|---|"]
+    for name, s in summary.items():
+        f = s.get("fig16", {})
+        out.append(f"| {name} | {get(f, 'before_ipc_mm', fmt='{:.4f}')} | {get(f, 'with_ipc_mm', fmt='{:.4f}')} | "
+                   f"{get(f, 'finetuned_with_ipc_mm', fmt='{:.4f}')} |")  # fmt: skip
     out += ["", "| Identity | Lip sliding mm/frame (friction / none) | Paralysed side ratio | Healthy side ratio "
             "| Osteotomy: bone shift / chin shift / distance change mm |", "|---|---|---|---|---|"]  # fmt: skip
     for name, s in summary.items():

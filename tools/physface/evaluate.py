@@ -32,7 +32,7 @@ def load_model(model_path, meta_path, identities: list[IdentityData], device="cp
     if names != meta["identities"]:
         raise InputError(meta_path, f"model trained on {meta['identities']}, evaluation given {names}")
     cfg = TrainConfig.from_dict(meta["config"])
-    tr = Trainer(identities, replace(cfg, steps=0), device=device)
+    tr = Trainer(identities, replace(cfg, steps=0, contact=None), device=device)  # evaluated without contact
     try:
         tr.model.load_state_dict(torch.load(model_path, map_location=tr.device, weights_only=True))
     except Exception as exc:

@@ -25,6 +25,7 @@ class LayerStats:
     backward: dict = field(default_factory=dict)
     seconds_forward: float = 0.0  # wall time of the simulator's forward solve
     seconds_backward: float = 0.0  # wall time of the adjoint solve and parameter gradients
+    contact: list = field(default_factory=list)  # simulate_contact: ContactStats per frame
 
 
 class _SimulateFunction(torch.autograd.Function):
@@ -76,7 +77,8 @@ def sym_from6(a6: torch.Tensor) -> torch.Tensor:
 
 class _ContactFunction(torch.autograd.Function):
     @staticmethod
-    def forward(ctx, A, bone_targets, x0, solver, stats: ContactLayerStats):
+    def forward(ctx, A, bone_targets, x0, solver, stats: LayerStats):
+        t0 = time.perf_counter()
         xs, states = [], []
         for t in range(A.shape[0]):
             p = None if bone_targets is None else bone_targets[t : t + 1].detach()
@@ -84,38 +86,35 @@ class _ContactFunction(torch.autograd.Function):
             xs.append(x)
             states.append(st.state)
             st.state = None
-            stats.forward.append(st)
+            stats.contact.append(st)
+        stats.seconds_forward += time.perf_counter() - t0
         ctx.solver, ctx.states, ctx.stats = solver, states, stats
         ctx.has_p = bone_targets is not None
         return torch.as_tensor(np.stack(xs), dtype=A.dtype, device=A.device)
 
     @staticmethod
     def backward(ctx, gx):
+        t0 = time.perf_counter()
         solver, sim = ctx.solver, ctx.solver.sim
-        gAs, gps = [], []
+        gAs, gps, infos = [], [], []
         for t, state in enumerate(ctx.states):
             lam, info = solver.adjoint(state, gx[t].detach().cpu().numpy(), rtol=sim.config.adjoint_rtol)
-            ctx.stats.backward.append(info)
+            infos.append(info)
             lam_t = torch.as_tensor(lam, dtype=sim.dtype, device=sim.device)[None]
             gA, gp = sim.parameter_gradients(state[0], lam_t, p_given=ctx.has_p)
             gAs.append(gA)
             gps.append(gp)
         gp = torch.cat(gps) if ctx.has_p else None
+        ctx.stats.backward = {"contact": infos}
+        ctx.stats.seconds_backward += time.perf_counter() - t0
         return torch.cat(gAs), gp, None, None, None
 
 
-@dataclass
-class ContactLayerStats:
-    """Filled by :func:`simulate_contact`: per frame the ContactStats of the forward and the adjoint info."""
-
-    forward: list = field(default_factory=list)
-    backward: list = field(default_factory=list)
-
-
 def simulate_contact(solver, A: torch.Tensor, bone_targets: torch.Tensor | None, x0: np.ndarray,
-                     stats: ContactLayerStats | None = None) -> torch.Tensor:  # fmt: skip
+                     stats: LayerStats | None = None) -> torch.Tensor:  # fmt: skip
     """Contact-aware equilibria x (T,N,3) [mm] of :class:`physface.contact.ContactSolver`, frame by frame, each
     started from the collision-free state x0[t] (T,N,3); differentiable with respect to A and the bone targets
     through the adjoint of the contact-augmented equilibrium (the differentiable collision of the paper's
-    Fig. 16)."""
-    return _ContactFunction.apply(A, bone_targets, x0, solver, stats if stats is not None else ContactLayerStats())
+    Fig. 16). ``stats`` receives the ContactStats per frame (``contact``) and the adjoint info
+    (``backward["contact"]``)."""
+    return _ContactFunction.apply(A, bone_targets, x0, solver, stats if stats is not None else LayerStats())

@@ -25,7 +25,7 @@ import scipy.sparse as sp
 import torch
 
 from .config import build_config
-from .layer import LayerStats, simulate
+from .layer import LayerStats, simulate, simulate_contact
 from .networks import ConstraintGenerator, NetworkConfig, jaw_to_identity
 from .polar import polar_rotation
 from .sim import ShapeTargetingSim, SimConfig
@@ -84,6 +84,10 @@ class TrainConfig:
     """NetworkConfig fields (sizes, omega0, ...); n_expressions, lipschitz and siren_everywhere are set here."""
     simulate: dict = field(default_factory=dict)
     """SimConfig fields for the training simulations."""
+    contact: dict | None = None
+    """ContactConfig fields: solve every training frame contact-aware on the lips and back-propagate through the
+    contact-augmented equilibrium (differentiable collision, the paper's Fig. 16), typically to fine-tune a
+    trained model (train-actuation --init-model); None: no contact."""
 
     @classmethod
     def from_dict(cls, d: dict | None) -> TrainConfig:
@@ -94,6 +98,12 @@ class TrainConfig:
             raise ValueError("steps >= 0, identities_per_step >= 1 and frames_per_identity >= 1 are required")
         NetworkConfig.from_dict(cfg.network)
         SimConfig.from_dict(cfg.simulate)
+        if cfg.contact is not None:
+            from .contact import ContactConfig
+
+            ContactConfig.from_dict(cfg.contact)
+            if not cfg.switches["physics"]:
+                raise ValueError("contact needs a physics variant (not displacement)")
         return cfg
 
     @property
@@ -114,6 +124,7 @@ class IdentityData:
     frames_jaw: np.ndarray  # (T,4,4) tracked mandible transforms
     weights: np.ndarray  # (T,K) blendweights
     mapping: object | None = None  # phi: torch module material -> canonical (None: identity)
+    lip_mask: np.ndarray | None = None  # (V,) bool collision-prone face vertices (contact training)
 
 
 def face_normals(V: torch.Tensor, F: torch.Tensor) -> torch.Tensor:
@@ -165,6 +176,17 @@ class _Prepared:
         self.X = X
         T = len(data.frames_face)
         self.cache = None if self.sim is None else self.sim.rest.expand(T, -1, -1).clone()
+        self.contact = self.contact_cache = None
+        if cfg.contact is not None and self.sim is not None:
+            from .contact import ContactConfig, ContactSolver
+            from .infer import lip_proxy
+
+            if data.lip_mask is None:
+                raise ValueError(f"identity {data.name}: contact training needs its lip mask (meta lip_mask)")
+            Wc, tri, _ = lip_proxy(sp.csr_matrix(Wf), data.faces, data.lip_mask)
+            self.contact = ContactSolver(self.sim, Wc, tri, ContactConfig.from_dict(cfg.contact))
+            # per frame the last contact solution: collision-free by construction, the next solve starts there
+            self.contact_cache = np.broadcast_to(mesh.nodes, (T, *mesh.nodes.shape)).copy()
 
 
 class Trainer:
@@ -231,6 +253,13 @@ class Trainer:
         A, Ac, jaw, targets = self.constraints(k, b, style, actuation_mask)
         if p.sim is None:
             return p.neutral[None] + A, None, jaw
+        if p.contact is not None:
+            idx = frames.cpu().numpy()
+            x0 = p.contact_cache[idx] if warm else np.broadcast_to(p.data.hexmesh.nodes, (len(idx), p.sim.N, 3))
+            x = simulate_contact(p.contact, A, targets, x0, stats=stats)
+            if warm:
+                p.contact_cache[idx] = x.detach().cpu().numpy()
+            return self.embed_face(k, x), Ac, jaw
         x0 = p.cache[frames] if warm else None
         x = simulate(p.sim, A, targets, x0=x0, stats=stats)
         if warm:
@@ -285,6 +314,7 @@ class Trainer:
                 terms[key] += float(L[key].detach()) / n_id
             if stats.forward is not None:
                 pd_its.extend(stats.forward.iterations.tolist())
+            pd_its.extend(c.iterations for c in stats.contact)
             t_sim_fwd += stats.seconds_forward
             t_sim_bwd += stats.seconds_backward
         lip = self.model.lipschitz_loss()
@@ -309,7 +339,7 @@ class Trainer:
         from .io import InputError
 
         meta = json.loads(Path(meta_path).read_text())
-        cfg = replace(TrainConfig.from_dict(meta["config"]), steps=0)
+        cfg = replace(TrainConfig.from_dict(meta["config"]), steps=0, contact=None)  # contact is infer's own
         self = cls.__new__(cls)
         self.cfg, self.device = cfg, torch.device(device)
         self.net_config = NetworkConfig.from_dict(meta["network"])
@@ -343,7 +373,9 @@ class Trainer:
     def state(self) -> dict:
         return {"step": self.step, "model": self.model.state_dict(), "optimizer": self.optimizer.state_dict(),
                 "rng": self.rng.get_state(), "torch_rng": torch.get_rng_state(),
-                "caches": [p.cache for p in self.ids], "history_len": len(self.history)}  # fmt: skip
+                "caches": [p.cache for p in self.ids], "history_len": len(self.history),
+                "contact_caches": [None if p.contact_cache is None else torch.as_tensor(p.contact_cache)
+                                   for p in self.ids]}  # fmt: skip
 
     def load_state(self, st: dict) -> None:
         self.step = int(st["step"])
@@ -353,6 +385,9 @@ class Trainer:
         torch.set_rng_state(st["torch_rng"])
         for p, c in zip(self.ids, st["caches"]):
             p.cache = c
+        for p, c in zip(self.ids, st.get("contact_caches") or [None] * len(self.ids)):
+            if c is not None:
+                p.contact_cache = c.numpy().copy()
 
     def meta(self) -> dict:
         return {"variant": self.cfg.variant, "identities": [p.data.name for p in self.ids],
@@ -373,6 +408,7 @@ def load_identity(name, hexmesh, embedding, capture, meta, weights, mapping, map
     cap = load_npz(capture, required=("face", "mandible"))
     w = load_npz(weights, required=("train_weights",))["train_weights"]
     m = load_npz(meta, required=("jaw_frame",))
+    lip = m.get("lip_mask")
     V = len(emb["face"].hex)
     if cap["face"].ndim != 3 or cap["face"].shape[1:] != (V, 3):
         raise InputError(capture, f"face must be (T,{V},3) to match the embedding, got {cap['face'].shape}")
@@ -380,12 +416,16 @@ def load_identity(name, hexmesh, embedding, capture, meta, weights, mapping, map
         raise InputError(weights, f"train_weights has {len(w)} frames, the capture {len(cap['face'])}")
     return IdentityData(name=name, hexmesh=mesh, embedding=emb, faces=emb.faces["face"], jaw_frame=m["jaw_frame"],
                         frames_face=cap["face"], frames_jaw=cap["mandible"], weights=w,
-                        mapping=load_mapping(mapping, mapping_meta))  # fmt: skip
+                        mapping=load_mapping(mapping, mapping_meta),
+                        lip_mask=None if lip is None else np.asarray(lip, bool))  # fmt: skip
 
 
 def run_training(data: list[IdentityData], cfg: TrainConfig, device, out_model, out_meta, out_log, checkpoint,
-                 resume: bool = True, progress: bool = False) -> Trainer:  # fmt: skip
-    """Train to ``cfg.steps`` with checkpoints; resume from ``checkpoint`` when it exists and ``resume``."""
+                 resume: bool = True, progress: bool = False, init_model=None, init_meta=None) -> Trainer:  # fmt: skip
+    """Train to ``cfg.steps`` with checkpoints; resume from ``checkpoint`` when it exists and ``resume``.
+
+    ``init_model`` / ``init_meta``: start from a trained model of the same identities and network (fine-tuning,
+    e.g. with contact) instead of a fresh initialization."""
     import json
     from pathlib import Path
 
@@ -394,6 +434,18 @@ def run_training(data: list[IdentityData], cfg: TrainConfig, device, out_model, 
     from .io import atomic_path
 
     trainer = Trainer(data, cfg, device=device)
+    if init_model is not None:
+        from .io import InputError
+
+        meta = json.loads(Path(init_meta).read_text())
+        names = [d.name for d in data]
+        if meta.get("identities") != names:
+            raise InputError(init_meta, f"model trained on {meta.get('identities')}, given {names}")
+        try:
+            trainer.model.load_state_dict(torch.load(init_model, map_location=trainer.device, weights_only=True))
+        except Exception as exc:
+            raise InputError(init_model, f"cannot start this training ({exc})") from exc
+        log.info("starting from %s (trained %s steps)", init_model, meta.get("step"))
     ckpt = Path(checkpoint)
     if resume and ckpt.is_file():
         st = torch.load(ckpt, map_location=trainer.device, weights_only=True)

@@ -102,6 +102,15 @@ def train_json(model):
     )
 
 
+def finetune_json(model):
+    """train_actuation settings of a model with the finetune_contact section over them (contact: infer's)."""
+    tune = dict(config.get("finetune_contact", {}))
+    if tune.get("contact") is None:
+        tune["contact"] = config["infer"].get("contact") or {}
+    cfg = {**config["train_actuation"], "variant": model.partition("-")[0], **tune}
+    return json.dumps(cfg, sort_keys=True, separators=(",", ":"))
+
+
 def per_identity_args(inputs, identities, keys=PER_IDENTITY_INPUTS):
     """'--identity a --hexmesh ... --identity b ...' from the named input lists of a rule."""
     args = []
@@ -126,7 +135,9 @@ def evaluate_inputs(table):
     files["expressions"] = [
         expand(rules.synth.output.expressions, identity=i)[0] for i in TRAIN_IDENTITIES
     ]
-    files["truth"] = [expand(rules.synth.output.truth, identity=i)[0] for i in TRAIN_IDENTITIES]
+    files["truth"] = [
+        expand(rules.synth.output.truth, identity=i)[0] for i in TRAIN_IDENTITIES
+    ]
     files["models"] = expand(rules.train_actuation.output.model, model=models)
     files["model_metas"] = expand(rules.train_actuation.output.meta, model=models)
     return files
@@ -147,20 +158,34 @@ def evaluate_args(inputs, table):
 
 # ---------------------------------------------------------------- inference (infer.smk)
 INFER = config["experiments"]["infer"]
-INFER_TASKS = ("reconstruct", "transfer", "retarget", "friction", "paralysis", "osteotomy")
+INFER_TASKS = (
+    "reconstruct",
+    "transfer",
+    "retarget",
+    "friction",
+    "paralysis",
+    "osteotomy",
+    "finetuned",  # reconstruct with the model fine-tuned with contact (Fig. 16 c)
+)
 # training identities (they have style codes); each borrows the next one's style or blendweights
 INFER_IDENTITIES = TRAIN_IDENTITIES if INFER["model"] not in SINGLE_VARIANTS else []
 
 
 def infer_partner(identity):
-    return TRAIN_IDENTITIES[(TRAIN_IDENTITIES.index(identity) + 1) % len(TRAIN_IDENTITIES)]
+    return TRAIN_IDENTITIES[
+        (TRAIN_IDENTITIES.index(identity) + 1) % len(TRAIN_IDENTITIES)
+    ]
 
 
 def infer_inputs(wildcards):
     ident, task = wildcards.identity, wildcards.task
-    files = {k: identity_inputs(ident)[k] for k in ("hexmesh", "embedding", "meta", "mapping", "mapping_meta")}
-    files["model"] = expand(rules.train_actuation.output.model, model=INFER["model"])[0]
-    files["model_meta"] = expand(rules.train_actuation.output.meta, model=INFER["model"])[0]
+    files = {
+        k: identity_inputs(ident)[k]
+        for k in ("hexmesh", "embedding", "meta", "mapping", "mapping_meta")
+    }
+    trained = rules.finetune_contact if task == "finetuned" else rules.train_actuation
+    files["model"] = expand(trained.output.model, model=INFER["model"])[0]
+    files["model_meta"] = expand(trained.output.meta, model=INFER["model"])[0]
     source = infer_partner(ident) if task == "retarget" else ident
     files["weights"] = identity_inputs(source)["weights"]
     files["test"] = identity_inputs(ident)["test"]
@@ -176,7 +201,9 @@ def infer_args(wildcards, input):
         f" --mapping-meta {input.mapping_meta} --style {style} --weights {input.weights}"
         f" --weights-key test_weights --frames {INFER['frames']} --ipc"
     )
-    if task != "retarget":  # the identity's own test curves: its capture is the reference
+    if (
+        task != "retarget"
+    ):  # the identity's own test curves: its capture is the reference
         args += f" --reference {input.test}"
     if task == "friction":
         args += f" --friction {INFER['friction']}"

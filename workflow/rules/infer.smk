@@ -57,7 +57,9 @@ rule infer_summary:
     params:
         args=lambda wildcards, input: " ".join(
             f"--identity {i} --infer-dir results/{i}/infer --meta {m} --mandible {b} --test {t}"
-            for i, m, b, t in zip(INFER_IDENTITIES, input.meta, input.mandible, input.test)
+            for i, m, b, t in zip(
+                INFER_IDENTITIES, input.meta, input.mandible, input.test
+            )
         ),
     shell:
         "physface infer-summary {params.args} --out-json {output.json} --out-md {output.md} --no-progress 2> {log}"

@@ -35,3 +35,43 @@ rule train_actuation:
         "physface train-actuation {params.identities} --config '{params.config}' --seed {params.seed}"
         " --threads {threads} --out-model {output.model} --out-meta {output.meta} --out-log {output.log_json}"
         " --checkpoint {params.checkpoint} --no-progress 2> {log}"
+
+
+# Fine-tuning with differentiable collision (paper Fig. 16): the inference model trained further with every
+# frame solved contact-aware on the lips (IPC) and the gradient through the contact-augmented equilibrium.
+# Makes: results/all/finetune_contact/{model}/{model.pt, model.json, train_log.json} (+ checkpoint.pt).
+
+
+rule finetune_contact:
+    input:
+        unpack(train_inputs),
+        init_model=rules.train_actuation.output.model,
+        init_meta=rules.train_actuation.output.meta,
+    output:
+        model="results/all/finetune_contact/{model}/model.pt",
+        meta="results/all/finetune_contact/{model}/model.json",
+        log_json="results/all/finetune_contact/{model}/train_log.json",
+    log:
+        "logs/finetune_contact/{model}.log",
+    benchmark:
+        "benchmarks/finetune_contact/{model}.tsv"
+    conda:
+        "../envs/physface.yaml"
+    threads: 2
+    resources:
+        mem_mb=8000,
+        runtime=120,
+    params:
+        config=lambda wildcards: finetune_json(wildcards.model),
+        identities=lambda wildcards, input: per_identity_args(
+            input, model_identities(wildcards.model)
+        ),
+        checkpoint=lambda wildcards, output: os.path.join(
+            os.path.dirname(output.model), "checkpoint.pt"
+        ),
+        seed=config["seed"],
+    shell:
+        "physface train-actuation {params.identities} --config '{params.config}' --seed {params.seed}"
+        " --threads {threads} --init-model {input.init_model} --init-meta {input.init_meta}"
+        " --out-model {output.model} --out-meta {output.meta} --out-log {output.log_json}"
+        " --checkpoint {params.checkpoint} --no-progress 2> {log}"

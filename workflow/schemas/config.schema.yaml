@@ -567,6 +567,62 @@ properties:
         description: Simulator settings while training (SimConfig fields, as the simulate section).
         $ref: "#/properties/simulate"
         default: {}
+      contact:
+        description: >-
+          IPC settings (ContactConfig) to train with contact (differentiable collision); null - no contact.
+          Set for the fine-tuning of the finetune_contact section, not here.
+        type: [object, "null"]
+        default: null
+        if: {type: object}
+        then: {$ref: "#/properties/infer/properties/contact"}
+  finetune_contact:
+    description: >-
+      Fine-tuning of the inference model with differentiable collision (paper Fig. 16; rule finetune_contact):
+      train-actuation from the trained model with these settings over train_actuation's.
+    type: object
+    additionalProperties: false
+    properties:
+      steps:
+        description: Optimizer steps of the fine-tuning.
+        type: integer
+        minimum: 0
+        default: 20
+      lr:
+        description: Adam learning rate at the start.
+        type: number
+        exclusiveMinimum: 0
+        default: 1.0e-4
+      lr_final:
+        description: Learning rate at the last step.
+        type: number
+        exclusiveMinimum: 0
+        default: 1.0e-5
+      identities_per_step:
+        description: Identities in one step's batch.
+        type: integer
+        minimum: 1
+        default: 2
+      frames_per_identity:
+        description: Frames per identity in one step's batch.
+        type: integer
+        minimum: 1
+        default: 2
+      checkpoint_every:
+        description: Steps between checkpoints.
+        type: integer
+        minimum: 1
+        default: 5
+      log_every:
+        description: Steps between loss lines.
+        type: integer
+        minimum: 1
+        default: 1
+      contact:
+        description: IPC settings (ContactConfig) of the training solves; null - those of the infer section.
+        type: [object, "null"]
+        default: null
+        if: {type: object}
+        then: {$ref: "#/properties/infer/properties/contact"}
   infer:
     description: Inference with contact and effects (physface infer; InferConfig).
     type: object

@@ -46,10 +46,13 @@ PER_IDENTITY = ("hexmesh", "embedding", "capture", "meta", "weights", "mapping",
 @click.option("--out-log", required=True, type=click.Path(dir_okay=False), help="Output train_log.json (per step).")
 @click.option("--checkpoint", required=True, type=click.Path(dir_okay=False), help="Checkpoint file (resumed from).")
 @click.option("--resume/--no-resume", default=True, show_default=True, help="Continue from --checkpoint if present.")
+@click.option("--init-model", type=click.Path(dir_okay=False), default=None,
+              help="Start from this trained model.pt (fine-tuning, e.g. with contact) instead of a fresh one.")
+@click.option("--init-meta", type=click.Path(dir_okay=False), default=None, help="Its model.json.")
 @click.option("--threads", type=int, default=2, show_default=True, help="Torch CPU threads.")
 @common_options
 def command(identities, hexmesh, embedding, capture, meta, weights, mapping, mapping_meta, config_json, out_model,
-            out_meta, out_log, checkpoint, resume, threads, device, seed, progress):  # fmt: skip
+            out_meta, out_log, checkpoint, resume, init_model, init_meta, threads, device, seed, progress):  # fmt: skip
     """Train the expression/style actuation model on several identities at once.
 
     --seed sets the seed of initialization and frame sampling (it overrides a seed in --config).
@@ -57,6 +60,10 @@ def command(identities, hexmesh, embedding, capture, meta, weights, mapping, map
     Per-identity options are repeated once per --identity, in the same order. Checkpoints are written every
     checkpoint_every steps; a killed run started again with the same arguments resumes from the last one and
     ends as the uninterrupted run would.
+
+    Fine-tuning with differentiable collision (the paper's Fig. 16): --init-model/--init-meta of a trained model
+    and a config with "contact" (ContactConfig fields) solve every training frame with IPC on the lips and
+    back-propagate through the contact-augmented equilibrium.
 
     Example:
 
@@ -80,6 +87,9 @@ def command(identities, hexmesh, embedding, capture, meta, weights, mapping, map
         cfg = TrainConfig.from_dict({**config_option(config_json), "seed": seed})
     except (ValueError, TypeError) as exc:
         raise click.BadParameter(str(exc), param_hint="--config") from exc
+    if (init_model is None) != (init_meta is None):
+        raise click.BadParameter("give both or neither", param_hint="--init-model/--init-meta")
     data = [load_identity(name, **{k: v[i] for k, v in lists.items()}) for i, name in enumerate(identities)]
     run_training(data, cfg, device=device, out_model=out_model, out_meta=out_meta, out_log=out_log,
-                 checkpoint=checkpoint, resume=resume, progress=progress)  # fmt: skip
+                 checkpoint=checkpoint, resume=resume, progress=progress, init_model=init_model,
+                 init_meta=init_meta)  # fmt: skip
