@@ -9,7 +9,8 @@ experiments:
   single_identities: [id0, id1, id2]  # identities with their own single-identity models (single, yang2022)
   infer:                          # inference examples per training identity (results/{identity}/infer/{task})
     model: CSWL                   # the trained model that drives them
-    frames: 30                    # first frames of each test sequence
+    frames: 30                    # first test frames of the transfer, retarget and effect examples
+    reconstruct_frames: 100       # first test frames reconstructed (with and without IPC, and fine-tuned)
     friction: 0.5                 # lip friction coefficient of the friction example
     paralysis: left               # paralysed region of the paralysis example
     osteotomy_scale: 1.1          # mandible scale about its hinge in the osteotomy example

@@ -195,11 +195,18 @@ def infer_inputs(wildcards):
 def infer_args(wildcards, input):
     ident, task = wildcards.identity, wildcards.task
     style = infer_partner(ident) if task == "transfer" else ident
+    whole = task in (
+        "reconstruct",
+        "finetuned",
+    )  # the effects compare with the reconstruction's first frames
+    frames = (
+        max(INFER["reconstruct_frames"], INFER["frames"]) if whole else INFER["frames"]
+    )
     args = (
         f"--model {input.model} --model-meta {input.model_meta} --identity {ident} --hexmesh {input.hexmesh}"
         f" --embedding {input.embedding} --meta {input.meta} --mapping {input.mapping}"
         f" --mapping-meta {input.mapping_meta} --style {style} --weights {input.weights}"
-        f" --weights-key test_weights --frames {INFER['frames']} --ipc"
+        f" --weights-key test_weights --frames {frames} --ipc"
     )
     if (
         task != "retarget"

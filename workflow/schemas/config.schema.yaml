@@ -455,10 +455,15 @@ properties:
             enum: [N, CS, CSL, CSW, CSWL]
             default: CSWL
           frames:
-            description: First frames of each test sequence used.
+            description: First test frames used by the transfer, retarget and effect examples.
             type: integer
             minimum: 1
             default: 30
+          reconstruct_frames:
+            description: First test frames reconstructed (reconstruct, finetuned; the effects' reference).
+            type: integer
+            minimum: 1
+            default: 100
           friction:
             description: Lip friction coefficient of the friction example.
             type: number
