@@ -99,3 +99,41 @@ def test_simulate_cli_rejects_bad_input(tmp_path):
     r = CliRunner().invoke(main, [*base, "--actuation", str(tmp_path / "A.npz"), "--config", '{"bogus": 1}'])
     assert r.exit_code != 0 and "bogus" in r.output
     assert not (tmp_path / "sim.npz").exists()
+
+
+def test_simulate_cli_with_ipc_keeps_pushed_blocks_apart(tmp_path):
+    """Actuations given as a file, contact from the physics core alone: block A grows into block B."""
+    import ipctk
+
+    mesh, emb = make_two_blocks(0.3)
+    n, labels = mesh.components()
+    piece_a = labels[emb["face"].hex[0]]
+    x = mesh.nodes[:, 0]
+    fixed = np.flatnonzero((x <= x.min() + 1e-9) | (x >= x.max() - 1e-9))
+    A = identity_actuation(2, mesh.n_hexes).numpy()
+    A[0, labels == piece_a, :, 0, 0] = 1.06
+    A[1, labels == piece_a, :, 0, 0] = 1.12
+    mesh.to_npz(tmp_path / "hex.npz")
+    emb.to_npz(tmp_path / "emb.npz")
+    save_npz(tmp_path / "A.npz", {"A": A})
+    save_npz(tmp_path / "fixed.npz", {"nodes": fixed})
+    V = len(emb["face"].hex)
+    save_npz(tmp_path / "lips.npz", {"vertices": np.arange(V)})
+    base = ["simulate", "--hexmesh", str(tmp_path / "hex.npz"), "--embedding", str(tmp_path / "emb.npz"),
+            "--actuation", str(tmp_path / "A.npz"), "--fixed", str(tmp_path / "fixed.npz")]  # fmt: skip
+    r = CliRunner().invoke(main, [*base, "--out", str(tmp_path / "free.npz")])
+    assert r.exit_code == 0, r.output
+    r = CliRunner().invoke(main, [*base, "--ipc-lips", str(tmp_path / "lips.npz"), "--contact",
+                                  '{"dhat_mm": 0.1, "rtol": 1e-6}', "--out", str(tmp_path / "ipc.npz")])  # fmt: skip
+    assert r.exit_code == 0, r.output
+    F = emb.faces["face"]
+    cm = ipctk.CollisionMesh(np.asfortranarray(emb["face"].matrix(mesh.hexes, mesh.n_nodes) @ mesh.nodes),
+                             np.asfortranarray(ipctk.edges(F.astype(np.int32))), np.asfortranarray(F.astype(np.int32)))
+    free, ipc = load_npz(tmp_path / "free.npz"), load_npz(tmp_path / "ipc.npz")
+    assert ipctk.has_intersections(cm, np.asfortranarray(free["face"][1]))
+    assert not any(ipctk.has_intersections(cm, np.asfortranarray(f)) for f in ipc["face"])
+    assert ipc["contact_converged"].all() and ipc["contact_n_collisions"][1] > 0
+    assert 0 < ipc["contact_min_distance_mm"][1] < 0.1
+    save_npz(tmp_path / "bad.npz", {"vertices": np.array([V + 3])})
+    r = CliRunner().invoke(main, [*base, "--ipc-lips", str(tmp_path / "bad.npz"), "--out", str(tmp_path / "x.npz")])
+    assert r.exit_code != 0 and "indices in" in r.output and not (tmp_path / "x.npz").exists()

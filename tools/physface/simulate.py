@@ -81,10 +81,14 @@ class SimulationResult:
     residual: np.ndarray
     seconds: np.ndarray
     face_faces: np.ndarray | None = None
+    contact: dict | None = None
+    """With contact: per-frame ``min_distance_mm``, ``n_collisions``, ``converged`` (T,) of the IPC solves."""
 
     def save(self, path) -> None:
         arrays = {"nodes": self.nodes, "iterations": self.iterations, "residual": self.residual,
                   "seconds": self.seconds}  # fmt: skip
+        for k, v in (self.contact or {}).items():
+            arrays[f"contact_{k}"] = np.asarray(v)
         if self.face is not None:
             arrays["face"] = self.face
             if self.face_faces is not None:
@@ -140,10 +144,17 @@ def build_simulator(inputs: SimulationInputs, config: SimConfig, device="cpu"):
 
 
 def run_simulation(inputs: SimulationInputs, config: SimConfig, device="cpu", batch: int = 16,
-                   progress: bool = False) -> SimulationResult:  # fmt: skip
-    """Solve all frames, ``batch`` at a time, each batch warm-started from the last solution."""
+                   progress: bool = False, contact_lips: np.ndarray | None = None,
+                   contact: dict | None = None) -> SimulationResult:  # fmt: skip
+    """Solve all frames, ``batch`` at a time, each batch warm-started from the last solution.
+
+    ``contact_lips`` (V,) bool face-vertex mask: solve with IPC contact on that part of the embedded face instead
+    (ContactConfig fields ``contact``), frame after frame from the rest shape, each from the previous result.
+    """
     sim, targets = build_simulator(inputs, config, device)
     T = len(inputs.A)
+    if contact_lips is not None:
+        return _run_contact(inputs, sim, targets, contact_lips, contact, progress)
     nodes = np.empty((T, sim.N, 3))
     its, res, secs = np.zeros(T, np.int64), np.zeros(T), np.zeros(T)
     prev = None
@@ -162,3 +173,28 @@ def run_simulation(inputs: SimulationInputs, config: SimConfig, device="cpu", ba
         face = np.stack([Wf @ n for n in nodes])
         faces = inputs.embedding.faces.get("face")
     return SimulationResult(nodes=nodes, face=face, iterations=its, residual=res, seconds=secs, face_faces=faces)
+
+
+def _run_contact(inputs, sim, targets, lips, contact, progress) -> SimulationResult:
+    from .contact import ContactConfig, ContactSolver
+    from .infer import lip_proxy
+
+    if inputs.embedding is None or "face" not in inputs.embedding:
+        raise ValueError("contact needs the embedded face (--embedding with a face)")
+    Wf = inputs.embedding["face"].matrix(inputs.hexmesh.hexes, sim.N)
+    Wc, tri, _ = lip_proxy(Wf, inputs.embedding.faces["face"], lips)
+    solver = ContactSolver(sim, Wc, tri, ContactConfig.from_dict(contact))
+    T = len(inputs.A)
+    x = inputs.hexmesh.nodes.copy()
+    nodes, stats = np.empty((T, sim.N, 3)), []
+    for t in tqdm(range(T), desc="simulate ipc", unit="frame", disable=not progress):
+        A = torch.as_tensor(inputs.A[t : t + 1], device=sim.device)
+        x, st = solver.solve(A, targets(np.array([t])), x, x_prev=x)
+        nodes[t] = x
+        stats.append(st)
+    face = np.stack([Wf @ n for n in nodes])
+    arr = {k: np.array([getattr(s, k) for s in stats]) for k in ("min_distance_mm", "n_collisions", "converged")}
+    return SimulationResult(nodes=nodes, face=face, iterations=np.array([s.iterations for s in stats]),
+                            residual=np.array([s.residual for s in stats]),
+                            seconds=np.array([s.seconds for s in stats]), face_faces=inputs.embedding.faces.get("face"),
+                            contact=arr)  # fmt: skip

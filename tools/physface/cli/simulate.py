@@ -34,15 +34,26 @@ log = logging.getLogger("physface.simulate")
     default=None,
     help="fixed.npz with nodes (n,): node indices held at rest.",
 )
+@click.option(
+    "--ipc-lips",
+    type=click.Path(dir_okay=False),
+    default=None,
+    help="Solve with IPC contact on this part of the embedded face: an npz with lip_mask (V,) bool (capture "
+    "meta.npz) or vertices (n,) indices.",
+)
+@click.option("--contact", "contact_json", default=None, help="Contact settings (ContactConfig fields) as JSON.")
 @click.option("--out", required=True, type=click.Path(dir_okay=False), help="Output sim.npz.")
 @click.option("--config", "config_json", default=None, help="Simulator settings (SimConfig fields) as JSON.")
 @click.option("--batch", type=int, default=16, show_default=True, help="Frames solved together.")
 @common_options
-def command(hexmesh, embedding, actuation, jaw, fixed, out, config_json, batch, device, seed, progress):
+def command(hexmesh, embedding, actuation, jaw, fixed, ipc_lips, contact_json, out, config_json, batch, device, seed,
+            progress):  # fmt: skip
     """Solve the quasi-static equilibrium of every frame of an actuation sequence.
 
     Frames are solved in batches (extra right-hand sides of one factorization), each batch warm-started from
-    the previous frame's solution. A frame that does not converge stops the run with its index.
+    the previous frame's solution. A frame that does not converge stops the run with its index. With
+    --ipc-lips the frames are solved one after another with IPC contact on the lips (the first from the rest
+    shape); sim.npz then also holds contact_min_distance_mm, contact_n_collisions and contact_converged.
 
     Example:
 
@@ -60,7 +71,36 @@ def command(hexmesh, embedding, actuation, jaw, fixed, out, config_json, batch, 
     if batch < 1:
         raise click.BadParameter("must be at least 1", param_hint="--batch")
     inputs = SimulationInputs.load(hexmesh, actuation, embedding=embedding, jaw=jaw, fixed=fixed)
-    result = run_simulation(inputs, cfg, device=device, batch=batch, progress=progress)
+    lips = None
+    if ipc_lips is not None:
+        import numpy as np
+
+        from ..io import InputError, load_npz
+
+        if inputs.embedding is None or "face" not in inputs.embedding:
+            raise click.BadParameter("needs --embedding with an embedded face", param_hint="--ipc-lips")
+        V = len(inputs.embedding["face"].hex)
+        d = load_npz(ipc_lips)
+        if "lip_mask" in d:
+            lips = np.asarray(d["lip_mask"], bool)
+            if lips.shape != (V,):
+                raise InputError(ipc_lips, f"lip_mask must be ({V},) to match the embedded face, got {lips.shape}")
+        elif "vertices" in d:
+            idx = np.asarray(d["vertices"]).astype(int).ravel()
+            if len(idx) == 0 or idx.min() < 0 or idx.max() >= V:
+                raise InputError(ipc_lips, f"vertices must be indices in [0, {V})")
+            lips = np.zeros(V, bool)
+            lips[idx] = True
+        else:
+            raise InputError(ipc_lips, "holds neither lip_mask nor vertices")
+        try:
+            from ..contact import ContactConfig
+
+            ContactConfig.from_dict(config_option(contact_json))
+        except (ValueError, TypeError) as exc:
+            raise click.BadParameter(str(exc), param_hint="--contact") from exc
+    result = run_simulation(inputs, cfg, device=device, batch=batch, progress=progress, contact_lips=lips,
+                            contact=config_option(contact_json) if lips is not None else None)  # fmt: skip
     result.save(out)
     log.info(
         "wrote %s (%d frames, iterations %d..%d)",
