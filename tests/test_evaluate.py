@@ -68,3 +68,35 @@ def test_cross_identity_uses_the_source_style_and_the_source_weights():
     assert retarget["rig_error_mm"] < 1e-12
     expected = vertex_errors(truth_retarget, rig).mean()
     assert abs(retarget["error_mm"] - expected) < 1e-5 and expected > 1e-2
+
+
+def test_per_model_evaluations_gather_into_the_same_table(tmp_path):
+    import json
+
+    from physface.evaluate import (
+        evaluate_model,
+        load_model_evaluation,
+        run_evaluation,
+        save_model_evaluation,
+        write_report,
+    )
+
+    ids = [_identity("a", (8.0, 6.0, 6.0), 4, 0), _identity("b", (8.0, 6.0, 6.0), 4, 1)]
+    tr = Trainer(ids, _config(steps=1))
+    tr.train_step()
+    torch.save(tr.model.state_dict(), tmp_path / "m.pt")
+    (tmp_path / "m.json").write_text(json.dumps(tr.meta()))
+    rng = np.random.default_rng(0)
+    identities = {d.name: (d, {"face": d.frames_face, "mandible": d.frames_jaw},
+                           {"test_weights": d.weights, "train_weights": d.weights,
+                            "test_residual_mm": rng.random(4)}) for d in ids}  # fmt: skip
+    direct = run_evaluation([("M", tmp_path / "m.pt", tmp_path / "m.json")], identities, tmp_path / "direct")
+    res = evaluate_model("M", tmp_path / "m.pt", tmp_path / "m.json", identities)
+    save_model_evaluation(res, tmp_path / "M")
+    back = load_model_evaluation(tmp_path / "M")
+    assert back["identities"] == ["a", "b"] and back["codes"].shape[0] == 2 * 8
+    gathered = write_report([back], {n: w["test_residual_mm"] for n, (_, _, w) in identities.items()},
+                            tmp_path / "gathered")  # fmt: skip
+    assert gathered["table"][0][0] == "Linear Blendshape Rig"
+    assert abs(gathered["table"][1][1] - direct["table"][1][1]) < 1e-5
+    assert (tmp_path / "gathered/table1.csv").read_text().splitlines()[0] == "method,vertex_error_mm"

@@ -152,51 +152,94 @@ def test_identity(train_data: IdentityData, test_capture: dict, test_weights: np
                    weights=test_weights)  # fmt: skip
 
 
-def run_evaluation(models: list[tuple[str, str, str]], identities: dict[str, tuple[IdentityData, dict, dict]],
-                   out_dir, device="cpu", seed: int = 0, progress: bool = False, truth: dict | None = None,
+def evaluate_model(name: str, model_path, meta_path, identities: dict, device="cpu", truth: dict | None = None,
                    rigs: dict | None = None) -> dict:  # fmt: skip
-    """Table 1, per-frame errors, T-SNE and style scores, and cross-identity errors where truth is given.
+    """One trained model on the held-out test sequences of its training identities.
 
-    models : (name, model.pt, model.json) per trained model; identities : name -> (training IdentityData,
-    test capture dict, weights dict of project_blendshapes); truth, rigs : see :func:`cross_identity`.
-    Writes into ``out_dir``: table1.csv, table1.md, errors.npz, scatter.png, tsne.png, disentanglement.json,
-    cross_identity.csv (header only without truth).
+    identities : name -> (training IdentityData, test capture dict, weights dict of project_blendshapes); truth,
+    rigs : see :func:`cross_identity`. Returns {name, identities (trained on), frame_errors (T_all,) [mm],
+    codes (n*S, M) and labels (n*S,) (multi-identity models; else None), cross (list of cross-identity rows)}.
     """
     import json
     from pathlib import Path
 
-    from tqdm.auto import tqdm
+    meta = json.loads(Path(meta_path).read_text())
+    trained_on = meta["identities"]
+    missing = [n for n in trained_on if n not in identities]
+    if missing:
+        from .io import InputError
+
+        raise InputError(meta_path, f"trained on {missing}, which the evaluation was not given")
+    test_data = [test_identity(identities[n][0], identities[n][1], identities[n][2]["test_weights"])
+                 for n in trained_on]  # fmt: skip
+    ev = load_model(model_path, meta_path, test_data, device=device)
+    errs = [vertex_errors(reconstruct(ev, k, d.weights), d.frames_face) for k, d in enumerate(test_data)]
+    e = np.concatenate(errs)
+    log.info("%s: %.4f mm over %d test frames", name, e.mean(), len(e))
+    out = {"name": name, "identities": list(trained_on), "frame_errors": e, "codes": None, "labels": None,
+           "cross": []}  # fmt: skip
+    if len(trained_on) > 1:
+        train_w = np.concatenate([identities[n][2]["train_weights"] for n in trained_on])
+        out["codes"], out["labels"] = modulation_codes(ev, train_w)
+        for row in cross_identity(ev, trained_on, identities, truth or {}, rigs or {}):
+            out["cross"].append({"model": name, **row})
+            log.info("%s %s %s<-%s: %.4f mm", name, row["task"], row["target"], row["source"], row["error_mm"])
+    return out
+
+
+def save_model_evaluation(result: dict, out_dir) -> None:
+    """``out_dir``/evaluation.npz (frame_errors, codes, labels) + evaluation.json (name, identities, cross)."""
+    import json
+    from pathlib import Path
 
     from .io import atomic_path, save_npz
 
     out_dir = Path(out_dir)
-    rows, per_frame = [], {}
-    rig_frames = np.concatenate([w["test_residual_mm"] for _, _, w in identities.values()])
-    rows.append(("Linear Blendshape Rig", float(rig_frames.mean())))
-    per_frame["rig"] = rig_frames
+    out_dir.mkdir(parents=True, exist_ok=True)
+    arrays = {"frame_errors": result["frame_errors"]}
+    if result["codes"] is not None:
+        arrays.update(codes=result["codes"], labels=result["labels"])
+    save_npz(out_dir / "evaluation.npz", arrays)
+    with atomic_path(out_dir / "evaluation.json") as tmp:
+        tmp.write_text(json.dumps({k: result[k] for k in ("name", "identities", "cross")}, indent=1))
+
+
+def load_model_evaluation(folder) -> dict:
+    """The result of :func:`save_model_evaluation`."""
+    import json
+    from pathlib import Path
+
+    from .io import InputError, load_npz
+
+    folder = Path(folder)
+    if not (folder / "evaluation.json").is_file():
+        raise InputError(folder / "evaluation.json", "file not found (not an evaluate-model output folder)")
+    meta = json.loads((folder / "evaluation.json").read_text())
+    arr = load_npz(folder / "evaluation.npz", required=("frame_errors",))
+    return {**meta, "frame_errors": arr["frame_errors"], "codes": arr.get("codes"), "labels": arr.get("labels")}
+
+
+def write_report(results: list[dict], rig_residuals: dict[str, np.ndarray], out_dir, seed: int = 0) -> dict:
+    """Table 1 (the rig row from the identities' test residuals, in training order), per-frame errors, T-SNE and
+    style scores and the cross-identity table from the per-model results; writes table1.csv, table1.md,
+    errors.npz, scatter.png, tsne.png, disentanglement.json, cross_identity.csv into ``out_dir``."""
+    import json
+    from pathlib import Path
+
+    from .io import atomic_path, save_npz
+
+    out_dir = Path(out_dir)
+    rig_frames = np.concatenate(list(rig_residuals.values()))
+    rows = [("Linear Blendshape Rig", float(rig_frames.mean()))]
+    per_frame = {"rig": rig_frames}
     scores, embeddings, cross = {}, {}, []
-    for name, model_path, meta_path in tqdm(models, desc="evaluate", disable=not progress):
-        meta = json.loads(Path(meta_path).read_text())
-        trained_on = meta["identities"]
-        test_data = [test_identity(identities[n][0], identities[n][1], identities[n][2]["test_weights"])
-                     for n in trained_on]  # fmt: skip
-        ev = load_model(model_path, meta_path, test_data, device=device)
-        errs = []
-        for k, d in enumerate(test_data):
-            pred = reconstruct(ev, k, d.weights)
-            errs.append(vertex_errors(pred, d.frames_face))
-        e = np.concatenate(errs)
-        per_frame[name] = e
-        rows.append((name, float(e.mean())))
-        log.info("%s: %.4f mm over %d test frames", name, e.mean(), len(e))
-        if len(trained_on) > 1:
-            train_w = np.concatenate([identities[n][2]["train_weights"] for n in trained_on])
-            codes, labels = modulation_codes(ev, train_w)
-            scores[name] = disentanglement(codes, labels, seed=seed)
-            embeddings[name] = (tsne(codes, seed=seed), labels)
-            for row in cross_identity(ev, trained_on, identities, truth or {}, rigs or {}):
-                cross.append({"model": name, **row})
-                log.info("%s %s %s<-%s: %.4f mm", name, row["task"], row["target"], row["source"], row["error_mm"])
+    for r in results:
+        per_frame[r["name"]] = r["frame_errors"]
+        rows.append((r["name"], float(np.mean(r["frame_errors"]))))
+        if r["codes"] is not None:
+            scores[r["name"]] = disentanglement(r["codes"], r["labels"], seed=seed)
+            embeddings[r["name"]] = (tsne(r["codes"], seed=seed), r["labels"])
+        cross += r["cross"]
     out_dir.mkdir(parents=True, exist_ok=True)
     with atomic_path(out_dir / "table1.csv") as tmp:
         tmp.write_text("method,vertex_error_mm\n" + "".join(f"{n},{v:.6f}\n" for n, v in rows))
@@ -215,6 +258,22 @@ def run_evaluation(models: list[tuple[str, str, str]], identities: dict[str, tup
         tmp.write_text(json.dumps(scores, indent=2))
     _plots(per_frame, embeddings, out_dir)
     return {"table": rows, "disentanglement": scores, "cross_identity": cross}
+
+
+def run_evaluation(models: list[tuple[str, str, str]], identities: dict[str, tuple[IdentityData, dict, dict]],
+                   out_dir, device="cpu", seed: int = 0, progress: bool = False, truth: dict | None = None,
+                   rigs: dict | None = None) -> dict:  # fmt: skip
+    """Table 1, per-frame errors, T-SNE and style scores, and cross-identity errors where truth is given, for
+    several models in one go (:func:`evaluate_model` per model, then :func:`write_report`).
+
+    models : (name, model.pt, model.json) per trained model; identities : name -> (training IdentityData,
+    test capture dict, weights dict of project_blendshapes); truth, rigs : see :func:`cross_identity`.
+    """
+    from tqdm.auto import tqdm
+
+    results = [evaluate_model(name, mp, mm, identities, device=device, truth=truth, rigs=rigs)
+               for name, mp, mm in tqdm(models, desc="evaluate", disable=not progress)]  # fmt: skip
+    return write_report(results, {n: w["test_residual_mm"] for n, (_, _, w) in identities.items()}, out_dir, seed)
 
 
 def _cross_markdown(cross: list[dict]) -> str:

@@ -126,8 +126,8 @@ def table_models(table):
     )
 
 
-def evaluate_inputs(table):
-    models = table_models(table)
+def evaluate_inputs(models):
+    """What evaluating the models needs: per training identity its stage outputs, and the models."""
     files = {
         k: [identity_inputs(i)[k] for i in TRAIN_IDENTITIES]
         for k in PER_IDENTITY_INPUTS + ("test",)
@@ -143,16 +143,14 @@ def evaluate_inputs(table):
     return files
 
 
-def evaluate_args(inputs, table):
-    models = table_models(table)
+def evaluate_args(inputs):
+    """The per-identity options of physface evaluate / evaluate-model."""
     args = per_identity_args(
         inputs, TRAIN_IDENTITIES, PER_IDENTITY_INPUTS + ("test", "expressions")
     )
     # synthetic identities carry cross-identity truth (style transfer, retargeting)
     for ident, truth in zip(TRAIN_IDENTITIES, inputs["truth"]):
         args += f" --transfer-truth {ident}={truth}/transfer.npz --retarget-truth {ident}={truth}/retarget.npz"
-    for name, model, meta in zip(models, inputs["models"], inputs["model_metas"]):
-        args += f" --model {name}={model} --model-meta {meta}"
     return args
 
 

@@ -1,13 +1,42 @@
 # Evaluation (paper 5.1): Table 1, single vs multi-identity scatter, T-SNE and style scores.
-# Needs: the trained models and, per training identity, its test capture and test blendweights.
-# Makes: results/all/evaluate/{table1.csv, table1.md, errors.npz, scatter.png, tsne.png, disentanglement.json,
-#        cross_identity.csv} (style transfer and retargeting against the synthetic truth)
-#        (rule evaluate: the models of experiments.variants; rule evaluate_table1: every Table 1 model).
+# Needs: the trained models and, per training identity, its test capture, test blendweights, expressions and
+#        (synthetic identities) the generator's transfer/retarget truth.
+# Makes: results/all/evaluate/models/{model}/evaluation.{npz,json} (one model: test errors, modulation codes,
+#        cross-identity errors; models evaluate side by side) and results/all/evaluate/{table}/{table1.csv,
+#        table1.md, errors.npz, scatter.png, tsne.png, disentanglement.json, cross_identity.csv}
+#        ({table}: main - the models of experiments.variants; table1 - every Table 1 model).
+
+
+rule evaluate_model:
+    input:
+        unpack(lambda wildcards: evaluate_inputs([wildcards.model])),
+    output:
+        npz="results/all/evaluate/models/{model}/evaluation.npz",
+        json="results/all/evaluate/models/{model}/evaluation.json",
+    log:
+        "logs/evaluate/models/{model}.log",
+    benchmark:
+        "benchmarks/evaluate_model/{model}.tsv"
+    conda:
+        "../envs/physface.yaml"
+    resources:
+        mem_mb=6000,
+        runtime=60,
+    params:
+        args=lambda wildcards, input: evaluate_args(input),
+        out_dir=lambda wildcards, output: os.path.dirname(output.npz),
+        seed=config["seed"],
+    shell:
+        "physface evaluate-model {params.args} --model {input.models[0]} --model-meta {input.model_metas[0]}"
+        " --name {wildcards.model} --seed {params.seed} --out-dir {params.out_dir} --no-progress 2> {log}"
 
 
 rule evaluate:
     input:
-        unpack(lambda wildcards: evaluate_inputs(wildcards.table)),
+        results=lambda wildcards: expand(
+            rules.evaluate_model.output.json, model=table_models(wildcards.table)
+        ),
+        weights=[identity_inputs(i)["weights"] for i in TRAIN_IDENTITIES],
     output:
         table="results/all/evaluate/{table}/table1.csv",
         markdown="results/all/evaluate/{table}/table1.md",
@@ -22,13 +51,16 @@ rule evaluate:
         "benchmarks/evaluate/{table}.tsv"
     conda:
         "../envs/physface.yaml"
-    threads: 2
     resources:
-        mem_mb=8000,
-        runtime=60,
+        mem_mb=4000,
+        runtime=30,
     params:
-        args=lambda wildcards, input: evaluate_args(input, wildcards.table),
+        args=lambda wildcards, input: " ".join(
+            f"--identity {i} --weights {w}"
+            for i, w in zip(TRAIN_IDENTITIES, input.weights)
+        )
+        + "".join(f" --model-results {os.path.dirname(r)}" for r in input.results),
         out_dir=lambda wildcards, output: os.path.dirname(output.table),
         seed=config["seed"],
     shell:
-        "physface evaluate {params.args} --seed {params.seed} --out-dir {params.out_dir} --no-progress 2> {log}"
+        "physface evaluate-report {params.args} --seed {params.seed} --out-dir {params.out_dir} --no-progress 2> {log}"

@@ -20,6 +20,8 @@ COMMANDS = {
     "pretrain-mapping": "pretrain_mapping",
     "train-actuation": "train_actuation",
     "evaluate": "evaluate",
+    "evaluate-model": "evaluate_model",
+    "evaluate-report": "evaluate_report",
     "infer": "infer",
     "infer-summary": "infer_summary",
 }

@@ -9,41 +9,9 @@ from .options import common_options
 PER_IDENTITY = ("hexmesh", "embedding", "capture", "test", "meta", "weights", "mapping", "mapping_meta")
 
 
-@click.command("evaluate")
-@click.option("--identity", "identities", multiple=True, required=True, help="Training identity (repeat).")
-@click.option("--hexmesh", multiple=True, required=True, help="hexmesh.npz per identity.")
-@click.option("--embedding", multiple=True, required=True, help="embedding.npz per identity.")
-@click.option("--capture", multiple=True, required=True, help="capture/train.npz per identity.")
-@click.option("--test", multiple=True, required=True, help="capture/test.npz per identity.")
-@click.option("--meta", multiple=True, required=True, help="capture/meta.npz per identity.")
-@click.option("--weights", multiple=True, required=True, help="project_blendshapes/weights.npz per identity.")
-@click.option("--mapping", multiple=True, required=True, help="mapping.pt per identity.")
-@click.option("--mapping-meta", multiple=True, required=True, help="mapping.json per identity.")
-@click.option("--model", "models", multiple=True, required=True, help="NAME=model.pt (repeat per trained model).")
-@click.option("--model-meta", "model_metas", multiple=True, required=True, help="model.json, same order as --model.")
-@click.option("--expressions", multiple=True, help="capture/expressions.npz per identity (linear-rig retargeting).")
-@click.option("--transfer-truth", multiple=True, metavar="NAME=FILE",
-              help="Style-transfer truth (synthetic identities' transfer.npz) of identity NAME (repeat).")
-@click.option("--retarget-truth", multiple=True, metavar="NAME=FILE",
-              help="Retargeting truth (synthetic identities' retarget.npz) of identity NAME (repeat).")
-@click.option("--out-dir", required=True, type=click.Path(file_okay=False), help="Output folder.")
-@common_options
-def command(identities, hexmesh, embedding, capture, test, meta, weights, mapping, mapping_meta, models, model_metas,
-            expressions, transfer_truth, retarget_truth, out_dir, device, seed, progress):  # fmt: skip
-    """Evaluate every trained model on the held-out test sequences of the training identities.
-
-    Writes table1.csv / table1.md (mean per-vertex error in mm, with the linear blendshape rig), errors.npz
-    (per-frame errors), scatter.png (single vs multi identity), tsne.png, disentanglement.json and
-    cross_identity.csv: style-transfer and retargeting errors against --transfer-truth / --retarget-truth
-    (synthetic identities only; with --expressions also the linear rig's retargeting error).
-
-    Example:
-
-    \b
-        physface evaluate --identity id0 --hexmesh ... --model CSWL=results/all/train_actuation/CSWL/model.pt \\
-            --model-meta results/all/train_actuation/CSWL/model.json --out-dir results/all/evaluate
-    """
-    from ..evaluate import run_evaluation
+def load_inputs(identities, hexmesh, embedding, capture, test, meta, weights, mapping, mapping_meta, expressions,
+                transfer_truth, retarget_truth):  # fmt: skip
+    """The evaluation inputs from the per-identity options: (identities dict, truth dict, rigs dict)."""
     from ..io import InputError, load_npz
     from ..train import load_identity
 
@@ -52,8 +20,6 @@ def command(identities, hexmesh, embedding, capture, test, meta, weights, mappin
         if len(vals) != len(identities):
             raise click.BadParameter(f"given {len(vals)} times for {len(identities)} identities",
                                      param_hint="--" + key.replace("_", "-"))  # fmt: skip
-    if len(models) != len(model_metas) or any("=" not in m for m in models):
-        raise click.BadParameter("give NAME=model.pt for each --model and one --model-meta each", param_hint="--model")
     data = {}
     for i, name in enumerate(identities):
         paths = {k: v[i] for k, v in lists.items()}
@@ -87,5 +53,59 @@ def command(identities, hexmesh, embedding, capture, test, meta, weights, mappin
             if t["face"].ndim != 4 or t["face"].shape[0] != len(t["sources"]) or t["face"].shape[2:] != (V, 3):
                 raise InputError(path, f"face has shape {t['face'].shape}, expected (sources, T, {V}, 3)")
             cross.setdefault(task, {})[name] = t
+    return data, cross, rigs
+
+
+def identity_options(func):
+    """The per-identity input options shared by evaluate and evaluate-model."""
+    opts = [
+        click.option("--identity", "identities", multiple=True, required=True, help="Training identity (repeat)."),
+        click.option("--hexmesh", multiple=True, required=True, help="hexmesh.npz per identity."),
+        click.option("--embedding", multiple=True, required=True, help="embedding.npz per identity."),
+        click.option("--capture", multiple=True, required=True, help="capture/train.npz per identity."),
+        click.option("--test", multiple=True, required=True, help="capture/test.npz per identity."),
+        click.option("--meta", multiple=True, required=True, help="capture/meta.npz per identity."),
+        click.option("--weights", multiple=True, required=True, help="project_blendshapes/weights.npz per identity."),
+        click.option("--mapping", multiple=True, required=True, help="mapping.pt per identity."),
+        click.option("--mapping-meta", multiple=True, required=True, help="mapping.json per identity."),
+        click.option("--expressions", multiple=True,
+                     help="capture/expressions.npz per identity (linear-rig retargeting)."),
+        click.option("--transfer-truth", multiple=True, metavar="NAME=FILE",
+                     help="Style-transfer truth (synthetic identities' transfer.npz) of identity NAME (repeat)."),
+        click.option("--retarget-truth", multiple=True, metavar="NAME=FILE",
+                     help="Retargeting truth (synthetic identities' retarget.npz) of identity NAME (repeat)."),
+    ]  # fmt: skip
+    for opt in reversed(opts):
+        func = opt(func)
+    return func
+
+
+@click.command("evaluate")
+@identity_options
+@click.option("--model", "models", multiple=True, required=True, help="NAME=model.pt (repeat per trained model).")
+@click.option("--model-meta", "model_metas", multiple=True, required=True, help="model.json, same order as --model.")
+@click.option("--out-dir", required=True, type=click.Path(file_okay=False), help="Output folder.")
+@common_options
+def command(identities, hexmesh, embedding, capture, test, meta, weights, mapping, mapping_meta, models, model_metas,
+            expressions, transfer_truth, retarget_truth, out_dir, device, seed, progress):  # fmt: skip
+    """Evaluate every trained model on the held-out test sequences of the training identities.
+
+    Writes table1.csv / table1.md (mean per-vertex error in mm, with the linear blendshape rig), errors.npz
+    (per-frame errors), scatter.png (single vs multi identity), tsne.png, disentanglement.json and
+    cross_identity.csv: style-transfer and retargeting errors against --transfer-truth / --retarget-truth
+    (synthetic identities only; with --expressions also the linear rig's retargeting error).
+
+    Example:
+
+    \b
+        physface evaluate --identity id0 --hexmesh ... --model CSWL=results/all/train_actuation/CSWL/model.pt \\
+            --model-meta results/all/train_actuation/CSWL/model.json --out-dir results/all/evaluate
+    """
+    from ..evaluate import run_evaluation
+
+    data, cross, rigs = load_inputs(identities, hexmesh, embedding, capture, test, meta, weights, mapping,
+                                    mapping_meta, expressions, transfer_truth, retarget_truth)  # fmt: skip
+    if len(models) != len(model_metas) or any("=" not in m for m in models):
+        raise click.BadParameter("give NAME=model.pt for each --model and one --model-meta each", param_hint="--model")
     parsed = [(m.split("=", 1)[0], m.split("=", 1)[1], mm) for m, mm in zip(models, model_metas)]
     run_evaluation(parsed, data, out_dir, device=device, seed=seed, progress=progress, truth=cross, rigs=rigs)

@@ -1,0 +1,38 @@
+"""``physface evaluate-model``: one trained model's test errors, modulation codes and cross-identity errors."""
+
+from __future__ import annotations
+
+import click
+
+from .evaluate import identity_options, load_inputs
+from .options import common_options
+
+
+@click.command("evaluate-model")
+@identity_options
+@click.option("--model", required=True, type=click.Path(dir_okay=False), help="Trained model.pt.")
+@click.option("--model-meta", required=True, type=click.Path(dir_okay=False), help="Its model.json.")
+@click.option("--name", required=True, help="The model's name in the tables (e.g. CSWL, single-id0).")
+@click.option("--out-dir", required=True, type=click.Path(file_okay=False), help="Output folder.")
+@common_options
+def command(identities, hexmesh, embedding, capture, test, meta, weights, mapping, mapping_meta, expressions,
+            transfer_truth, retarget_truth, model, model_meta, name, out_dir, device, seed, progress):  # fmt: skip
+    """Evaluate one trained model (what `physface evaluate` does per model), for `physface evaluate-report`.
+
+    Writes evaluation.npz (frame_errors: per test frame of its training identities [mm]; codes, labels: the
+    modulation codes of every training blendweight vector with each style code) and evaluation.json (name,
+    identities, cross: style-transfer and retargeting rows against the given truth).
+
+    Example:
+
+    \b
+        physface evaluate-model --identity id0 --hexmesh ... --model results/all/train_actuation/CSWL/model.pt \\
+            --model-meta results/all/train_actuation/CSWL/model.json --name CSWL \\
+            --out-dir results/all/evaluate/models/CSWL
+    """
+    from ..evaluate import evaluate_model, save_model_evaluation
+
+    data, cross, rigs = load_inputs(identities, hexmesh, embedding, capture, test, meta, weights, mapping,
+                                    mapping_meta, expressions, transfer_truth, retarget_truth)  # fmt: skip
+    save_model_evaluation(evaluate_model(name, model, model_meta, data, device=device, truth=cross, rigs=rigs),
+                          out_dir)  # fmt: skip

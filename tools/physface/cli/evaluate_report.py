@@ -1,0 +1,36 @@
+"""``physface evaluate-report``: Table 1 and the figures from per-model evaluations."""
+
+from __future__ import annotations
+
+import click
+
+from .options import common_options
+
+
+@click.command("evaluate-report")
+@click.option("--identity", "identities", multiple=True, required=True, help="Training identity (repeat).")
+@click.option("--weights", multiple=True, required=True,
+              help="project_blendshapes/weights.npz per identity (the linear rig's test residuals).")  # fmt: skip
+@click.option("--model-results", multiple=True, required=True, metavar="DIR",
+              help="An evaluate-model output folder (repeat, in table order).")  # fmt: skip
+@click.option("--out-dir", required=True, type=click.Path(file_okay=False), help="Output folder.")
+@common_options
+def command(identities, weights, model_results, out_dir, device, seed, progress):
+    """Gather per-model evaluations into Table 1 (with the linear blendshape rig), errors.npz, scatter.png,
+    tsne.png, disentanglement.json and cross_identity.csv (as `physface evaluate` writes them).
+
+    Example:
+
+    \b
+        physface evaluate-report --identity id0 --weights results/id0/project_blendshapes/weights.npz ... \\
+            --model-results results/all/evaluate/models/CSWL --out-dir results/all/evaluate/main
+    """
+    from ..evaluate import load_model_evaluation, write_report
+    from ..io import load_npz
+
+    if len(weights) != len(identities):
+        raise click.BadParameter(f"given {len(weights)} times for {len(identities)} identities",
+                                 param_hint="--weights")  # fmt: skip
+    rig = {n: load_npz(w, required=("test_residual_mm",))["test_residual_mm"] for n, w in zip(identities, weights)}
+    results = [load_model_evaluation(d) for d in model_results]
+    write_report(results, rig, out_dir, seed=seed)
