@@ -7,6 +7,7 @@ experiments:
   variants: [CSWL]                # models trained and evaluated by `snakemake` (rule all)
   table1: [N, CS, CSL, CSW, CSWL, displacement, single, yang2022]  # `snakemake table1`
   single_identities: [id0, id1, id2]  # identities with their own single-identity models (single, yang2022)
+  cross_identity: [CSWL, N]       # models scored on style transfer / retargeting against the synthetic truth
   infer:                          # inference examples per training identity (results/{identity}/infer/{task})
     model: CSWL                   # the trained model that drives them
     frames: 30                    # first test frames of the transfer, retarget and effect examples

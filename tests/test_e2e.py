@@ -58,7 +58,7 @@ def test_table1_has_every_variant_and_the_rig(run):
 def test_cross_identity_errors_for_every_multi_identity_model(run):
     rows = list(csv.DictReader(open(run / "results/all/evaluate/table1/cross_identity.csv")))
     got = {(r["model"], r["task"], r["target"], r["source"]) for r in rows}
-    multi = ("N", "CS", "CSL", "CSW", "CSWL", "displacement")
+    multi = ("N", "CSWL")  # experiments.cross_identity
     assert got == {(m, t, "id0", "id1") for m in multi for t in ("transfer", "retarget")}
     for r in rows:
         assert 0 < float(r["error_mm"]) < 20 and r["frames"] == "10"

@@ -143,11 +143,13 @@ def evaluate_inputs(models):
     return files
 
 
-def evaluate_args(inputs):
-    """The per-identity options of physface evaluate / evaluate-model."""
+def evaluate_args(inputs, model):
+    """The per-identity options of physface evaluate-model."""
     args = per_identity_args(
         inputs, TRAIN_IDENTITIES, PER_IDENTITY_INPUTS + ("test", "expressions")
     )
+    if model not in config["experiments"]["cross_identity"]:
+        return args
     # synthetic identities carry cross-identity truth (style transfer, retargeting)
     for ident, truth in zip(TRAIN_IDENTITIES, inputs["truth"]):
         args += f" --transfer-truth {ident}={truth}/transfer.npz --retarget-truth {ident}={truth}/retarget.npz"

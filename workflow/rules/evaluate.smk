@@ -23,7 +23,7 @@ rule evaluate_model:
         mem_mb=6000,
         runtime=60,
     params:
-        args=lambda wildcards, input: evaluate_args(input),
+        args=lambda wildcards, input: evaluate_args(input, wildcards.model),
         out_dir=lambda wildcards, output: os.path.dirname(output.npz),
         seed=config["seed"],
     shell:

@@ -440,6 +440,11 @@ properties:
         type: array
         items: {type: string}
         default: []
+      cross_identity:
+        description: Models also scored on style transfer and retargeting against the synthetic truth.
+        type: array
+        items: {enum: [N, CS, CSL, CSW, CSWL, displacement]}
+        default: [CSWL, N]
       infer:
         description: >-
           The inference examples of the DAG, per training identity (rule infer_summary): its test sequence
