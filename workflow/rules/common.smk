@@ -95,11 +95,10 @@ def train_inputs(wildcards):
 
 def train_json(model):
     variant = model.partition("-")[0]
-    return json.dumps(
-        {**config["train_actuation"], "variant": variant},
-        sort_keys=True,
-        separators=(",", ":"),
-    )
+    cfg = {**config["train_actuation"], "variant": variant}
+    if cfg.get("contact") is None:  # contact is the fine-tuning's (finetune_json)
+        cfg.pop("contact", None)
+    return json.dumps(cfg, sort_keys=True, separators=(",", ":"))
 
 
 def finetune_json(model):
