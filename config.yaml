@@ -15,6 +15,7 @@ experiments:
     friction: 0.5                 # lip friction coefficient of the friction example
     paralysis: left               # paralysed region of the paralysis example
     osteotomy_scale: 1.1          # mandible scale about its hinge in the osteotomy example
+    jaw_close_deg: 8.0            # the press example: jaw closed this much beyond the model's (lips pressed)
 
 voxelize:
   spacing_mm: 6.0                 # cell edge length h [mm] (~3-5k hexes on the synthetic faces)

@@ -71,13 +71,14 @@ def test_inference_examples_are_intersection_free_with_ipc_and_show_each_effect(
     summary = json.loads((run / "results/all/infer/summary.json").read_text())
     assert set(summary) == {"id0", "id1", "id2"}
     for ident, s in summary.items():
-        for task in ("reconstruct", "transfer", "retarget", "friction", "paralysis", "osteotomy", "finetuned"):
+        for task in ("reconstruct", "transfer", "retarget", "friction", "paralysis", "osteotomy", "press", "finetuned"):
             assert s[task]["ipc"]["intersecting_frames"] == 0, (ident, task)
             assert s[task]["ipc"]["frames"] == s[task]["noipc"]["frames"] == 10
         assert 0 < s["reconstruct"]["ipc"]["error_mm"] < 20
         assert s["transfer"]["run"]["style"] == {{"id0": "id1", "id1": "id2", "id2": "id0"}[ident]: 1.0}
         p = s["paralysis"]["effect"]
         assert p["paralysed_ratio"] < p["healthy_ratio"]
+        assert s["press"]["run"]["jaw_close_deg"] == 8.0
         assert set(s["fig16"]) == {"before_ipc_mm", "with_ipc_mm", "finetuned_with_ipc_mm"}
         o = s["osteotomy"]["effect"]
         assert o["bone_shift_mm"] > 0 and o["chin_shift_mm"] > 0

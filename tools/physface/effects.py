@@ -125,7 +125,7 @@ def _load_run(folder) -> tuple[dict, dict, dict | None]:
     return report, anim, noipc
 
 
-TASKS = ("reconstruct", "transfer", "retarget", "friction", "paralysis", "osteotomy", "finetuned")
+TASKS = ("reconstruct", "transfer", "retarget", "friction", "paralysis", "osteotomy", "press", "finetuned")
 
 
 def summarize_identity(infer_dir, lip_mask: np.ndarray, mandible: tuple[np.ndarray, np.ndarray],

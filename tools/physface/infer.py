@@ -112,9 +112,12 @@ class Animation:
 
 
 def animate(trainer: Trainer, weights: np.ndarray, style: torch.Tensor, cfg: InferConfig, ipc: bool = False,
-            lip_mask: np.ndarray | None = None, paralysis: np.ndarray | None = None, progress: bool = False
-            ) -> dict[str, Animation]:  # fmt: skip
-    """Animate identity 0 of ``trainer`` (from Trainer.for_inference). Returns {"noipc": ..., "ipc": ...}."""
+            lip_mask: np.ndarray | None = None, paralysis: np.ndarray | None = None, progress: bool = False,
+            jaw_offset: np.ndarray | None = None) -> dict[str, Animation]:  # fmt: skip
+    """Animate identity 0 of ``trainer`` (from Trainer.for_inference). Returns {"noipc": ..., "ipc": ...}.
+
+    ``jaw_offset`` (4,4): a rigid mandible motion applied before the model's jaw transform in every frame (e.g.
+    :func:`jaw_closing` to press the lips together)."""
     p = trainer.ids[0]
     if p.sim is None:
         raise ValueError("the displacement variant has no physics to run inference with")
@@ -127,12 +130,21 @@ def animate(trainer: Trainer, weights: np.ndarray, style: torch.Tensor, cfg: Inf
         face0 = p.neutral.cpu().numpy()
         mask = torch.as_tensor(cfg.paralysis_strength * gauss_point_mask(paralysis, face0, gp), device=trainer.device)
     out = {}
+    offset = None if jaw_offset is None else torch.as_tensor(jaw_offset, dtype=torch.float64, device=trainer.device)
+
+    def drive(fr):
+        A, _, jaw, targets = trainer.constraints(0, W[fr], S[fr], mask)
+        if offset is not None and p.bones is not None:
+            jaw = jaw.double() @ offset
+            targets = p.bones.targets(jaw)
+        return A, jaw, targets
+
     with torch.no_grad():
         nodes, its, secs, jaws = [], [], [], []
         prev = None
         for s in tqdm(range(0, T, cfg.batch), desc="infer", disable=not progress):
             fr = slice(s, min(T, s + cfg.batch))
-            A, _, jaw, targets = trainer.constraints(0, W[fr], S[fr], mask)
+            A, jaw, targets = drive(fr)
             jaws.append(jaw.double().cpu().numpy())
             t0 = time.perf_counter()
             x, info, _ = p.sim.forward(A, targets, x0=None if prev is None else prev.expand(A.shape[0], -1, -1))
@@ -153,7 +165,7 @@ def animate(trainer: Trainer, weights: np.ndarray, style: torch.Tensor, cfg: Inf
             x_prev = p.data.hexmesh.nodes.copy()
             xs, st = [], []
             for t in tqdm(range(T), desc="infer ipc", disable=not progress):
-                A, _, _, targets = trainer.constraints(0, W[t : t + 1], S[t : t + 1], mask)
+                A, _, targets = drive(slice(t, t + 1))
                 x_new, stats = solver.solve(A, targets, x_prev, x_prev=x_prev)
                 xs.append(x_new)
                 st.append(stats)
@@ -174,6 +186,15 @@ def count_intersecting_frames(faces_seq: np.ndarray, tri: np.ndarray, lip_mask: 
     mesh = ipctk.CollisionMesh(np.asfortranarray(faces_seq[0][used]), np.asfortranarray(ipctk.edges(sub)),
                                np.asfortranarray(sub))  # fmt: skip
     return np.array([ipctk.has_intersections(mesh, np.asfortranarray(f[used])) for f in faces_seq])
+
+
+def jaw_closing(jaw_frame: np.ndarray, degrees: float) -> np.ndarray:
+    """(4,4) world transform closing the mandible by ``degrees`` about the hinge: the x axis of ``jaw_frame``
+    (frame -> world; the synthetic identities open with a positive angle about it)."""
+    a = -np.deg2rad(degrees)
+    local = np.eye(4)
+    local[1, 1], local[1, 2], local[2, 1], local[2, 2] = np.cos(a), -np.sin(a), np.sin(a), np.cos(a)
+    return jaw_frame @ local @ np.linalg.inv(jaw_frame)
 
 
 def scale_mandible(vertices: np.ndarray, scale: float, about: np.ndarray) -> np.ndarray:

@@ -164,6 +164,7 @@ INFER_TASKS = (
     "friction",
     "paralysis",
     "osteotomy",
+    "press",  # the jaw closed beyond the model's: lips pressed together (what IPC must resolve)
     "finetuned",  # reconstruct with the model fine-tuned with contact (Fig. 16 c)
 )
 # training identities (they have style codes); each borrows the next one's style or blendweights
@@ -217,4 +218,6 @@ def infer_args(wildcards, input):
         args += f" --paralysis {INFER['paralysis']}"
     if task == "osteotomy":
         args += f" --osteotomy-scale {INFER['osteotomy_scale']}"
+    if task == "press":
+        args += f" --jaw-close-deg {INFER['jaw_close_deg']}"
     return args

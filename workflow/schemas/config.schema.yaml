@@ -483,6 +483,10 @@ properties:
             type: number
             exclusiveMinimum: 0
             default: 1.1
+          jaw_close_deg:
+            description: The press example closes the jaw this many degrees beyond the model's (lips pressed).
+            type: number
+            default: 8.0
   train_actuation:
     description: Multi-identity actuation training (physface train-actuation; TrainConfig).
     type: object

@@ -43,13 +43,19 @@ log = logging.getLogger("physface.infer")
     default=None,
     help="Osteotomy: scale the mandible about its hinge (meta jaw_origin) and replay the same actuations.",
 )
+@click.option(
+    "--jaw-close-deg",
+    type=float,
+    default=None,
+    help="Press the lips: close the mandible this many degrees about its hinge beyond the model's jaw, every frame.",
+)
 @click.option("--config", "config_json", default=None, help="infer settings (InferConfig fields) as JSON.")
 @click.option("--fps", type=float, default=30.0, show_default=True, help="Frame rate written to the exports.")
 @click.option("--out-dir", required=True, type=click.Path(file_okay=False), help="Output folder.")
 @common_options
 def command(model, model_meta, identity, hexmesh, embedding, meta, mapping, mapping_meta, style, weights,
-            weights_key, frames, reference, ipc, friction, paralysis, osteotomy_scale, config_json, fps, out_dir,
-            device, seed, progress):  # fmt: skip
+            weights_key, frames, reference, ipc, friction, paralysis, osteotomy_scale, jaw_close_deg, config_json, fps,
+            out_dir, device, seed, progress):  # fmt: skip
     """Animate an identity with a trained model: its geometry, a (blended) style, any blendweight sequence.
 
     Writes anim.npz (with --ipc the contact-aware result; anim_noipc.npz beside it), an OBJ sequence,
@@ -93,7 +99,7 @@ def command(model, model_meta, identity, hexmesh, embedding, meta, mapping, mapp
         ref = ref[: len(w)]
     run = {"identity": identity, "style": blend, "weights": str(weights), "weights_key": weights_key,
            "frames": len(w), "ipc": bool(ipc), "friction": friction, "paralysis": paralysis,
-           "osteotomy_scale": osteotomy_scale}  # fmt: skip
+           "osteotomy_scale": osteotomy_scale, "jaw_close_deg": jaw_close_deg}  # fmt: skip
     inf = Trainer.for_inference(model, model_meta, target, device=device)
     if osteotomy_scale is not None:
         from ..infer import apply_osteotomy
@@ -123,7 +129,13 @@ def command(model, model_meta, identity, hexmesh, embedding, meta, mapping, mapp
                 para = region_mask(paralysis, face0, lip_mask)
             except ValueError as exc:
                 raise click.BadParameter(str(exc), param_hint="--paralysis") from exc
-    anims = animate(inf, w, code.detach(), cfg, ipc=ipc, lip_mask=lip_mask, paralysis=para, progress=progress)
+    offset = None
+    if jaw_close_deg is not None:
+        from ..infer import jaw_closing
+
+        offset = jaw_closing(np.asarray(meta_arrays["jaw_frame"], np.float64), jaw_close_deg)
+    anims = animate(inf, w, code.detach(), cfg, ipc=ipc, lip_mask=lip_mask, paralysis=para, progress=progress,
+                    jaw_offset=offset)  # fmt: skip
     if para is not None:
         run["paralysis_vertices"] = int(para.sum())
     write_outputs(Path(out_dir), anims, inf, lip_mask, fps, reference=ref, run=run)
