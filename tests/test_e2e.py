@@ -76,6 +76,7 @@ def test_inference_examples_are_intersection_free_with_ipc_and_show_each_effect(
             assert s[task]["ipc"]["frames"] == s[task]["noipc"]["frames"] == 10
         assert 0 < s["reconstruct"]["ipc"]["error_mm"] < 20
         assert s["transfer"]["run"]["style"] == {{"id0": "id1", "id1": "id2", "id2": "id0"}[ident]: 1.0}
+        assert s["friction"]["effect"]["compared_with"] == "press"
         p = s["paralysis"]["effect"]
         assert p["paralysed_ratio"] < p["healthy_ratio"]
         assert s["press"]["run"]["jaw_close_deg"] == 8.0

@@ -158,11 +158,16 @@ def summarize_identity(infer_dir, lip_mask: np.ndarray, mandible: tuple[np.ndarr
     neutral = ref["neutral"]
     upper, lower = lip_halves(neutral, lip_mask)
     if "friction" in runs:
-        fr = runs["friction"][1]
+        frep, fr, _ = runs["friction"]
+        # the frictionless run with the same drive: the press example when friction was run on pressed lips
+        pressed = frep.get("run", {}).get("jaw_close_deg")
+        base = runs["press"][1] if pressed is not None and "press" in runs else ref
+        n = len(fr["face"])
         out["friction"]["effect"] = {
-            "coefficient": runs["friction"][0].get("run", {}).get("friction"),
+            "coefficient": frep.get("run", {}).get("friction"),
+            "compared_with": "press" if base is not ref else "reconstruct",
             "with": lip_sliding(fr["face"], faces, upper, lower, contact_mm),
-            "without": lip_sliding(ref["face"][: len(fr["face"])], faces, upper, lower, contact_mm),
+            "without": lip_sliding(base["face"][:n], faces, upper, lower, contact_mm),
             "contact_mm": contact_mm,
         }
     if "paralysis" in runs:

@@ -212,8 +212,12 @@ def infer_args(wildcards, input):
         task != "retarget"
     ):  # the identity's own test curves: its capture is the reference
         args += f" --reference {input.test}"
-    if task == "friction":
-        args += f" --friction {INFER['friction']}"
+    if (
+        task == "friction"
+    ):  # on pressed lips (the press example with friction): friction acts in contact only
+        args += (
+            f" --friction {INFER['friction']} --jaw-close-deg {INFER['jaw_close_deg']}"
+        )
     if task == "paralysis":
         args += f" --paralysis {INFER['paralysis']}"
     if task == "osteotomy":
