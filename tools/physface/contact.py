@@ -305,11 +305,13 @@ class ContactSolver:
 
 
 def solve_sequence(solver: ContactSolver, A: torch.Tensor, bone_targets: torch.Tensor | None, x0: np.ndarray,
-                   raise_on_failure: bool = False):  # fmt: skip
+                   raise_on_failure: bool = False, progress: bool = False):  # fmt: skip
     """Frames one after another, each started from the previous result. Returns nodes (T,N,3) and stats."""
+    from tqdm.auto import tqdm
+
     out, stats = [], []
     x = x0
-    for t in range(A.shape[0]):
+    for t in tqdm(range(A.shape[0]), desc="contact", unit="frame", disable=not progress):
         x, st = solver.solve(A[t : t + 1], None if bone_targets is None else bone_targets[t : t + 1], x, x_prev=x)
         out.append(x)
         stats.append(st)

@@ -176,7 +176,7 @@ def run_simulation(inputs: SimulationInputs, config: SimConfig, device="cpu", ba
 
 
 def _run_contact(inputs, sim, targets, lips, contact, progress) -> SimulationResult:
-    from .contact import ContactConfig, ContactSolver
+    from .contact import ContactConfig, ContactSolver, solve_sequence
     from .infer import lip_proxy
 
     if inputs.embedding is None or "face" not in inputs.embedding:
@@ -185,13 +185,8 @@ def _run_contact(inputs, sim, targets, lips, contact, progress) -> SimulationRes
     Wc, tri, _ = lip_proxy(Wf, inputs.embedding.faces["face"], lips)
     solver = ContactSolver(sim, Wc, tri, ContactConfig.from_dict(contact))
     T = len(inputs.A)
-    x = inputs.hexmesh.nodes.copy()
-    nodes, stats = np.empty((T, sim.N, 3)), []
-    for t in tqdm(range(T), desc="simulate ipc", unit="frame", disable=not progress):
-        A = torch.as_tensor(inputs.A[t : t + 1], device=sim.device)
-        x, st = solver.solve(A, targets(np.array([t])), x, x_prev=x)
-        nodes[t] = x
-        stats.append(st)
+    A = torch.as_tensor(inputs.A, device=sim.device)
+    nodes, stats = solve_sequence(solver, A, targets(np.arange(T)), inputs.hexmesh.nodes.copy(), progress=progress)
     face = np.stack([Wf @ n for n in nodes])
     arr = {k: np.array([getattr(s, k) for s in stats]) for k in ("min_distance_mm", "n_collisions", "converged")}
     return SimulationResult(nodes=nodes, face=face, iterations=np.array([s.iterations for s in stats]),

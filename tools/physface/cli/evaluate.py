@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import click
 
-from .options import common_options
+from .options import check_per_identity, common_options
 
 PER_IDENTITY = ("hexmesh", "embedding", "capture", "test", "meta", "weights", "mapping", "mapping_meta")
 
@@ -16,10 +16,7 @@ def load_inputs(identities, hexmesh, embedding, capture, test, meta, weights, ma
     from ..train import load_identity
 
     lists = dict(zip(PER_IDENTITY, (hexmesh, embedding, capture, test, meta, weights, mapping, mapping_meta)))
-    for key, vals in lists.items():
-        if len(vals) != len(identities):
-            raise click.BadParameter(f"given {len(vals)} times for {len(identities)} identities",
-                                     param_hint="--" + key.replace("_", "-"))  # fmt: skip
+    check_per_identity(identities, **lists)
     data = {}
     for i, name in enumerate(identities):
         paths = {k: v[i] for k, v in lists.items()}
@@ -30,9 +27,8 @@ def load_inputs(identities, hexmesh, embedding, capture, test, meta, weights, ma
             load_npz(test_path, required=("face", "mandible")),
             load_npz(paths["weights"], required=("test_weights", "test_residual_mm", "train_weights")),
         )
-    if expressions and len(expressions) != len(identities):
-        raise click.BadParameter(f"given {len(expressions)} times for {len(identities)} identities",
-                                 param_hint="--expressions")  # fmt: skip
+    if expressions:
+        check_per_identity(identities, expressions=expressions)
     rigs = {}
     for name, path in zip(identities if expressions else (), expressions):
         e = load_npz(path, required=("face",))

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import click
 
-from .options import common_options
+from .options import check_per_identity, common_options
 
 
 @click.command("evaluate-report")
@@ -28,9 +28,7 @@ def command(identities, weights, model_results, out_dir, device, seed, progress)
     from ..evaluate import load_model_evaluation, write_report
     from ..io import load_npz
 
-    if len(weights) != len(identities):
-        raise click.BadParameter(f"given {len(weights)} times for {len(identities)} identities",
-                                 param_hint="--weights")  # fmt: skip
+    check_per_identity(identities, weights=weights)
     rig = {n: load_npz(w, required=("test_residual_mm",))["test_residual_mm"] for n, w in zip(identities, weights)}
     results = [load_model_evaluation(d) for d in model_results]
     write_report(results, rig, out_dir, seed=seed)

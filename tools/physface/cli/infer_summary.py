@@ -8,7 +8,7 @@ import logging
 import click
 import numpy as np
 
-from .options import common_options
+from .options import check_per_identity, common_options
 
 log = logging.getLogger("physface.infer")
 
@@ -41,12 +41,8 @@ def command(identities, infer_dir, meta, mandible, test, contact_mm, out_json, o
     from ..effects import summarize_identity, summary_markdown
     from ..io import InputError, atomic_path, load_npz
 
-    for name, vals in (("infer-dir", infer_dir), ("meta", meta), ("mandible", mandible)) + (
-        (("test", test),) if test else ()
-    ):
-        if len(vals) != len(identities):
-            raise click.BadParameter(f"given {len(vals)} times for {len(identities)} identities",
-                                     param_hint=f"--{name}")  # fmt: skip
+    optional = {"test": test} if test else {}
+    check_per_identity(identities, infer_dir=infer_dir, meta=meta, mandible=mandible, **optional)
     summary = {}
     for i, name in enumerate(identities):
         lip = load_npz(meta[i], required=("lip_mask",))["lip_mask"].astype(bool)

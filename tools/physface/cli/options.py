@@ -23,6 +23,14 @@ def _setup_logging(verbose: int, quiet: int) -> None:
     )
 
 
+def check_per_identity(identities, **lists) -> None:
+    """Each per-identity option (name -> values; '_' spelled '-') must be given once per --identity."""
+    for key, vals in lists.items():
+        if len(vals) != len(identities):
+            raise click.BadParameter(f"given {len(vals)} times for {len(identities)} identities",
+                                     param_hint="--" + key.replace("_", "-"))  # fmt: skip
+
+
 def common_options(func):
     """Add ``-v/-q``, ``--device``, ``--seed``, ``--no-progress`` and turn :class:`InputError` into exit 1.
 

@@ -6,7 +6,7 @@ import logging
 
 import click
 
-from .options import common_options, config_option
+from .options import check_per_identity, common_options, config_option
 
 log = logging.getLogger("physface.train")
 
@@ -79,10 +79,7 @@ def command(identities, hexmesh, embedding, capture, meta, weights, mapping, map
 
     torch.set_num_threads(threads)
     lists = dict(zip(PER_IDENTITY, (hexmesh, embedding, capture, meta, weights, mapping, mapping_meta)))
-    for key, vals in lists.items():
-        if len(vals) != len(identities):
-            raise click.BadParameter(f"given {len(vals)} times for {len(identities)} identities",
-                                     param_hint="--" + key.replace("_", "-"))  # fmt: skip
+    check_per_identity(identities, **lists)
     try:
         cfg = TrainConfig.from_dict({**config_option(config_json), "seed": seed})
     except (ValueError, TypeError) as exc:
