@@ -99,12 +99,15 @@ train_actuation:
   steps: 300                      # optimizer steps
   lr: 1.0e-3                      # Adam learning rate at the start (cosine decay)
   lr_final: 1.0e-4                # learning rate at the last step
+  lr_lipschitz_scale: 1.0         # learning rate of the Lipschitz bounds c_i relative to the rest
   identities_per_step: 2          # identities in one step's batch
   frames_per_identity: 2          # frames per identity in one step's batch
   w_normal: 1.0                   # normal term of Eq. 4
   w_act: 0.01                     # lambda_act (Eq. 5, 7)
   w_lip: 1.0e-6                   # lambda_lip (Eq. 6, 7)
-  w_jaw: 1.0                      # jaw supervision by the tracked mandible
+  w_jaw: 1.0                      # jaw supervision by the tracked mandible (mandible point distance, mm)
+  jaw_frames: 64                  # frames of every identity in the jaw term each step (no simulation needed)
+  jaw_points: 512                 # mandible points in the jaw term
   act_samples: 2048               # Gauss points per frame in the actuation regularizer
   displacement_scale_mm: 10.0     # displacement variant: output scale [mm]
   checkpoint_every: 50            # steps between checkpoints

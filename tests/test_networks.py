@@ -58,3 +58,23 @@ def test_axis_angle_matches_matrix_exp():
     K = K - K.transpose(1, 2)
     assert torch.allclose(axis_angle_to_matrix(w), torch.linalg.matrix_exp(K), atol=1e-12)
     assert torch.allclose(axis_angle_to_matrix(torch.zeros(1, 3)), torch.eye(3)[None])
+
+
+def test_lipschitz_output_heads_are_not_capped_at_their_scaled_down_start():
+    """The actuation and jaw output layers start scaled down by 1e-2 (near A = I and the rest jaw); their bounds
+    come from the standard initialization, so a short fit can reach a jaw translation of millimetres. Bounds
+    taken from the scaled-down weights would cap the head's row sums near 1e-2 of that for the whole schedule
+    (with Adam a bound moves by about its learning rate per step)."""
+    torch.manual_seed(2)
+    gen = ConstraintGenerator(NetworkConfig(n_expressions=6, width=16, depth=2, code_width=16), n_identities=2)
+    for head in (gen.jaw[-1], gen.actuation.out):
+        assert float(head.bound()) > 50.0 * float(head.weight.abs().sum(1).max())
+    z = gen.code(torch.rand(8, 6), gen.style_codes[torch.zeros(8, dtype=torch.long)]).detach()
+    target = torch.tensor([3.0, -2.0, 1.0])  # mm
+    opt = torch.optim.Adam(gen.jaw.parameters(), lr=1e-3)
+    for _ in range(300):
+        opt.zero_grad()
+        loss = (gen.jaw_transform(z)[:, :3, 3] - target).norm(dim=-1).mean()
+        loss.backward()
+        opt.step()
+    assert float(loss) < 0.1, float(loss)

@@ -72,6 +72,25 @@ def test_resume_equals_uninterrupted(identities, tmp_path):
         assert torch.allclose(pa, pc, atol=1e-5, rtol=1e-4), n
 
 
+def test_a_checkpoint_of_other_settings_is_not_resumed(identities, tmp_path):
+    from physface.train import run_training
+
+    def run(cfg, name):
+        out = [tmp_path / f"{name}.{ext}" for ext in ("pt", "json", "log.json")]
+        return run_training(identities, cfg, "cpu", *out, checkpoint=tmp_path / "ckpt.pt")
+
+    run(_config(steps=2, checkpoint_every=1, w_act=1e-2), "first")
+    other = _config(steps=2, checkpoint_every=1)
+    resumed, fresh = run(other, "second"), Trainer(identities, other)
+    for _ in range(2):
+        fresh.train_step()
+    assert [r["step"] for r in resumed.history] == [0, 1]
+    for (n, pa), pb in zip(fresh.model.state_dict().items(), resumed.model.state_dict().values()):
+        assert torch.allclose(pa, pb, atol=1e-6), n
+    again = run(other, "second")  # same settings: resumes at the end, no further step
+    assert again.step == 2 and len(again.history) == 2
+
+
 @pytest.mark.parametrize("variant", ["N", "CS", "CSL", "CSW", "displacement"])
 def test_variants_train_a_few_steps(identities, variant):
     tr = Trainer(identities, _config(variant=variant, steps=2))
@@ -111,3 +130,25 @@ def test_contact_fine_tuning_steps_through_the_contact_layer(identities, tmp_pat
     assert max(float((start[k] - end[k]).abs().max()) for k in start) > 0
     with pytest.raises(ValueError, match="lip mask"):
         Trainer(identities, cfg)
+
+
+def test_jaw_supervision_is_the_mandible_point_distance(identities):
+    """Tracked jaw = predicted jaw composed with a rotation by theta about an axis at distance r from the single
+    mandible point: the supervision is the chord 2 r sin(theta / 2) [mm]; without mandible points it is the
+    transforms' Frobenius distance, here ||Rz(theta) - I||_F = 2 sqrt(1 - cos theta)."""
+    from physface.networks import jaw_to_identity
+
+    tr = Trainer(identities[:1], _config())
+    p, frames = tr.ids[0], torch.arange(4)
+    with torch.no_grad():
+        z = tr.model.code(p.weights[frames], tr.model.style_codes[0].expand(4, -1))
+        pred = jaw_to_identity(tr.model.jaw_transform(z), p.jaw_frame).double()
+    r, theta = 50.0, 0.02
+    Rz = torch.eye(4, dtype=torch.float64)
+    Rz[:2, :2] = torch.tensor([[np.cos(theta), -np.sin(theta)], [np.sin(theta), np.cos(theta)]])
+    p.jaw_target = p.jaw_target.clone()
+    p.jaw_target[frames] = pred @ Rz
+    assert p.jaw_points is None  # the fixture has no mandible
+    assert float(tr.jaw_loss(0, frames)) == pytest.approx(2 * np.sqrt(1 - np.cos(theta)), rel=1e-5)
+    p.jaw_points = torch.tensor([[r, 0.0, 7.0]], dtype=torch.float64)  # distance r from the z axis
+    assert float(tr.jaw_loss(0, frames)) == pytest.approx(2 * r * np.sin(theta / 2), rel=1e-5)

@@ -8,7 +8,8 @@
   outputs giving the symmetric actuation ``A = I + sym(a)``, order (xx, yy, zz, yz, xz, xy);
 - jaw network ``N_B(z)``: a rigid transform in the canonical jaw frame (axis-angle rotation + translation);
 - Lipschitz weight normalization (Liu et al. 2022, Eq. 6 of the paper) as a switch: per layer a trainable
-  ``c_i`` (initialized to the max abs row sum of the layer's weights), weights rescaled row-wise by
+  ``c_i`` (initialized to the max abs row sum of the layer's weights at their standard initialization, before
+  the output layers are scaled down to start near A = I and the rest jaw), weights rescaled row-wise by
   ``min(1, softplus(c_i) / rowsum|W_i|)``; the loss term is ``prod_i softplus(c_i)``.
 """
 
@@ -114,9 +115,9 @@ class ActuationNetwork(nn.Module):
                     bound = math.sqrt(6.0 / w) / cfg.omega0
                     layer.weight.uniform_(-bound, bound)
                 layer.reset_bound()
+            self.out.reset_bound()  # the bound of a standard initialization, not of the scaled-down one below
             self.out.weight.mul_(1e-2)  # start close to A = I
             self.out.bias.zero_()
-            self.out.reset_bound()
 
     def forward(self, X: torch.Tensor, m: torch.Tensor) -> torch.Tensor:
         cfg = self.cfg
@@ -156,9 +157,8 @@ class ConstraintGenerator(nn.Module):
         self.actuation = ActuationNetwork(cfg)
         self.jaw = _mlp([2 * c, c, 6], lip)
         with torch.no_grad():
-            self.jaw[-1].weight.mul_(1e-2)
+            self.jaw[-1].weight.mul_(1e-2)  # start close to the rest jaw (bound kept from the standard init)
             self.jaw[-1].bias.zero_()
-            self.jaw[-1].reset_bound()
 
     def code(self, b: torch.Tensor, style: torch.Tensor) -> torch.Tensor:
         """Activation code z (T, 2*code_width) from blendweights (T,K) and style codes (T,style_dim)."""

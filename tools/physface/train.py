@@ -58,6 +58,10 @@ class TrainConfig:
     """Adam learning rate at the start (cosine decay to lr_final)."""
     lr_final: float = 1e-4
     """Learning rate at the last step."""
+    lr_lipschitz_scale: float = 1.0
+    """Learning rate of the trainable Lipschitz bounds c_i relative to the other parameters (Lipschitz variants).
+    With Adam a bound moves by about its learning rate per step, so over a short schedule at the shared rate the
+    bounds stay near their initial values and act as a hard cap on every layer's weights."""
     identities_per_step: int = 2
     """Identities in one step's batch."""
     frames_per_identity: int = 2
@@ -69,7 +73,13 @@ class TrainConfig:
     w_lip: float = 1e-6
     """lambda_lip of Eq. 7 (Lipschitz term, Eq. 6; only with Lipschitz variants)."""
     w_jaw: float = 1.0
-    """Weight of the jaw supervision: || N_B jaw transform - tracked mandible transform ||_F (mm)."""
+    """Weight of the jaw supervision: mean distance [mm] between the mandible's attached points moved by N_B's
+    transform and by the tracked one (the transforms' Frobenius distance for an identity without a mandible)."""
+    jaw_frames: int = 64
+    """Frames per training identity (all of them, every step) in the jaw supervision: it needs no simulation, so
+    it is not limited to the step's simulated batch."""
+    jaw_points: int = 512
+    """At most this many of the mandible's attached points in the jaw supervision (evenly strided)."""
     act_samples: int = 2048
     """N_a: Gauss points sampled per frame for the actuation regularizer."""
     displacement_scale_mm: float = 10.0
@@ -158,6 +168,11 @@ class _Prepared:
         self.jaw_target = torch.as_tensor(data.frames_jaw, device=device)
         self.weights = torch.as_tensor(data.weights, dtype=torch.float32, device=device)
         self.jaw_frame = torch.as_tensor(data.jaw_frame, dtype=torch.float32, device=device)
+        self.jaw_points = None  # (J,3) float64 rest positions of the mandible's attached points
+        if self.bones is not None and self.bones.jaw_mask.any():
+            P = self.bones.rest[self.bones.jaw_mask]
+            P = P[:: max(1, -(-len(P) // max(cfg.jaw_points, 1)))]
+            self.jaw_points = torch.as_tensor(P, dtype=torch.float64, device=device)
         # query points: Gauss points (physics) or face vertices (displacement), in canonical or material space
         pts = mesh.gauss_points().reshape(-1, 3) if sw["physics"] else self.neutral.cpu().numpy()
         X = torch.as_tensor(pts, dtype=torch.float32, device=device)
@@ -206,11 +221,20 @@ class Trainer:
         self.net_config = net
         torch.manual_seed(cfg.seed)
         self.model = ConstraintGenerator(net, len(identities)).to(device=self.device, dtype=torch.float32)
-        self.optimizer = torch.optim.Adam(self.model.parameters(), lr=cfg.lr)
+        self.optimizer = self._optimizer()
         self.rng = torch.Generator().manual_seed(cfg.seed)
         self.ids = [_Prepared(d, cfg, self.device) for d in identities]
         self.step = 0
         self.history: list[dict] = []
+
+    def _optimizer(self) -> torch.optim.Adam:
+        """Adam over the generator; the Lipschitz bounds c_i in their own group (``lr_lipschitz_scale``)."""
+        bounds = [p for n, p in self.model.named_parameters() if n.endswith(".c")]
+        rest = [p for n, p in self.model.named_parameters() if not n.endswith(".c")]
+        groups = [{"params": rest, "lr_scale": 1.0}]
+        if bounds:
+            groups.append({"params": bounds, "lr_scale": self.cfg.lr_lipschitz_scale})
+        return torch.optim.Adam(groups, lr=self.cfg.lr)
 
     # ------------------------------------------------------------------ one identity's frames
     def constraints(self, k: int, weights: torch.Tensor, style: torch.Tensor | None = None,
@@ -282,20 +306,32 @@ class Trainer:
             out["actuation"] = (Ac[:, idx] - torch.eye(3, device=Ac.device)).flatten(2).norm(dim=-1).mean()
         else:
             out["actuation"] = torch.zeros((), device=face.device)
-        out["jaw"] = (jaw.double() - p.jaw_target[frames]).flatten(1).norm(dim=-1).mean()
         return out
+
+    def jaw_loss(self, k: int, frames: torch.Tensor) -> torch.Tensor:
+        """The jaw supervision of identity k on its training frames (see ``TrainConfig.w_jaw``)."""
+        p = self.ids[k]
+        b = p.weights[frames]
+        z = self.model.code(b, self.model.style_codes[k].expand(len(b), -1))
+        jaw = jaw_to_identity(self.model.jaw_transform(z), p.jaw_frame).double()
+        tgt = p.jaw_target[frames]
+        if p.jaw_points is None:
+            return (jaw - tgt).flatten(1).norm(dim=-1).mean()
+        P = p.jaw_points
+        moved, moved_tgt = (torch.einsum("tij,bj->tbi", T[:, :3, :3], P) + T[:, None, :3, 3] for T in (jaw, tgt))
+        return (moved - moved_tgt).norm(dim=-1).mean()
 
     def train_step(self) -> dict:
         cfg = self.cfg
         t0 = time.perf_counter()
         lr = float(cfg.lr_final + 0.5 * (cfg.lr - cfg.lr_final) * (1 + np.cos(np.pi * self.step / max(cfg.steps, 1))))
         for g in self.optimizer.param_groups:
-            g["lr"] = lr
+            g["lr"] = lr * g.get("lr_scale", 1.0)
         n_id = min(cfg.identities_per_step, len(self.ids))
         chosen = torch.randperm(len(self.ids), generator=self.rng)[:n_id].tolist()
         self.optimizer.zero_grad()
         record = {"step": self.step, "lr": lr, "identities": [self.ids[k].data.name for k in chosen]}
-        terms = {"position": 0.0, "normal": 0.0, "actuation": 0.0, "jaw": 0.0}
+        terms = {"position": 0.0, "normal": 0.0, "actuation": 0.0}
         pd_its, t_fwd, t_bwd, t_sim_fwd, t_sim_bwd = [], 0.0, 0.0, 0.0, 0.0
         for k in chosen:
             T = len(self.ids[k].data.frames_face)
@@ -304,9 +340,7 @@ class Trainer:
             t1 = time.perf_counter()
             L = self.losses(k, frames, stats)
             t_fwd += time.perf_counter() - t1
-            total = (
-                L["position"] + cfg.w_normal * L["normal"] + cfg.w_act * L["actuation"] + cfg.w_jaw * L["jaw"]
-            ) / n_id
+            total = (L["position"] + cfg.w_normal * L["normal"] + cfg.w_act * L["actuation"]) / n_id
             t1 = time.perf_counter()
             total.backward()
             t_bwd += time.perf_counter() - t1
@@ -317,6 +351,13 @@ class Trainer:
             pd_its.extend(c.iterations for c in stats.contact)
             t_sim_fwd += stats.seconds_forward
             t_sim_bwd += stats.seconds_backward
+        t1 = time.perf_counter()
+        jaw = torch.stack([self.jaw_loss(k, torch.randint(0, len(p.weights), (min(cfg.jaw_frames, len(p.weights)),),
+                                                          generator=self.rng)) for k, p in enumerate(self.ids)])
+        jaw = jaw.mean()
+        (cfg.w_jaw * jaw).backward()
+        terms["jaw"] = float(jaw.detach())
+        t_jaw = time.perf_counter() - t1
         lip = self.model.lipschitz_loss()
         if self.cfg.switches["lipschitz"]:
             (cfg.w_lip * lip).backward()
@@ -324,7 +365,7 @@ class Trainer:
         self.step += 1
         record.update(terms, lipschitz=float(lip.detach()), pd_iterations=float(np.mean(pd_its)) if pd_its else 0.0,
                       seconds_forward=t_fwd, seconds_backward=t_bwd, seconds_sim_forward=t_sim_fwd,
-                      seconds_sim_backward=t_sim_bwd, seconds_network=t_fwd - t_sim_fwd + t_bwd - t_sim_bwd,
+                      seconds_sim_backward=t_sim_bwd, seconds_network=t_fwd - t_sim_fwd + t_bwd - t_sim_bwd + t_jaw,
                       seconds=time.perf_counter() - t0)  # fmt: skip
         self.history.append(record)
         return record
@@ -370,8 +411,16 @@ class Trainer:
         return sum(w * codes[names.index(n)] for n, w in blend.items())
 
     # ------------------------------------------------------------------ checkpoints
+    def fingerprint(self) -> str:
+        """The training configuration and identities as JSON: a checkpoint resumes only the run it came from."""
+        import json
+
+        cfg = {k: v for k, v in asdict(self.cfg).items() if k not in ("checkpoint_every", "log_every")}
+        return json.dumps({"config": cfg, "identities": [p.data.name for p in self.ids]}, sort_keys=True, default=str)
+
     def state(self) -> dict:
         return {"step": self.step, "model": self.model.state_dict(), "optimizer": self.optimizer.state_dict(),
+                "fingerprint": self.fingerprint(),
                 "rng": self.rng.get_state(), "torch_rng": torch.get_rng_state(),
                 "caches": [p.cache for p in self.ids], "history_len": len(self.history),
                 "contact_caches": [None if p.contact_cache is None else torch.as_tensor(p.contact_cache)
@@ -449,11 +498,14 @@ def run_training(data: list[IdentityData], cfg: TrainConfig, device, out_model, 
     ckpt = Path(checkpoint)
     if resume and ckpt.is_file():
         st = torch.load(ckpt, map_location=trainer.device, weights_only=True)
-        trainer.load_state(st)
-        log_path = Path(out_log).with_suffix(".partial.json")
-        if log_path.is_file():
-            trainer.history = json.loads(log_path.read_text())[: st["history_len"]]
-        log.info("resumed from %s at step %d", ckpt, trainer.step)
+        if st.get("fingerprint") != trainer.fingerprint():
+            log.warning("%s was written by a run with other settings or identities; starting afresh", ckpt)
+        else:
+            trainer.load_state(st)
+            log_path = Path(out_log).with_suffix(".partial.json")
+            if log_path.is_file():
+                trainer.history = json.loads(log_path.read_text())[: st["history_len"]]
+            log.info("resumed from %s at step %d", ckpt, trainer.step)
 
     def save_checkpoint():
         with atomic_path(ckpt, suffix=".pt") as tmp:

@@ -511,6 +511,11 @@ properties:
         type: number
         exclusiveMinimum: 0
         default: 1.0e-4
+      lr_lipschitz_scale:
+        description: Learning rate of the trainable Lipschitz bounds c_i relative to the other parameters (Lipschitz variants); with Adam a bound moves by about its learning rate per step, so at the shared rate a short schedule leaves the bounds near their initial values.
+        type: number
+        exclusiveMinimum: 0
+        default: 1.0
       identities_per_step:
         description: Identities in one step's batch.
         type: integer
@@ -537,10 +542,20 @@ properties:
         minimum: 0
         default: 1.0e-6
       w_jaw:
-        description: Weight of the jaw supervision, the Frobenius distance of the jaw transform to the tracked mandible.
+        description: Weight of the jaw supervision, the mean distance [mm] of the mandible's attached points moved by the jaw network's transform to them moved by the tracked transform.
         type: number
         minimum: 0
         default: 1.0
+      jaw_frames:
+        description: Frames per training identity (all identities, every step) in the jaw supervision; it needs no simulation.
+        type: integer
+        minimum: 1
+        default: 64
+      jaw_points:
+        description: At most this many of the mandible's attached points in the jaw supervision (evenly strided).
+        type: integer
+        minimum: 1
+        default: 512
       act_samples:
         description: N_a, Gauss points sampled per frame for the actuation regularizer.
         type: integer
