@@ -97,7 +97,7 @@ synth:
 
 train_actuation:
   steps: 300                      # optimizer steps
-  lr: 1.0e-3                      # Adam learning rate at the start (cosine decay)
+  lr: 3.0e-3                      # Adam learning rate at the start (cosine decay)
   lr_final: 1.0e-4                # learning rate at the last step
   lr_lipschitz_scale: 1.0         # learning rate of the Lipschitz bounds c_i relative to the rest
   identities_per_step: 2          # identities in one step's batch

@@ -54,7 +54,7 @@ class TrainConfig:
     """One of N, CS, CSL, CSW, CSWL, displacement, single, yang2022."""
     steps: int = 1000
     """Optimizer steps."""
-    lr: float = 1e-3
+    lr: float = 3e-3
     """Adam learning rate at the start (cosine decay to lr_final)."""
     lr_final: float = 1e-4
     """Learning rate at the last step."""

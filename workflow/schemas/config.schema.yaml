@@ -505,7 +505,7 @@ properties:
         description: Adam learning rate at the start (cosine decay to lr_final).
         type: number
         exclusiveMinimum: 0
-        default: 1.0e-3
+        default: 3.0e-3
       lr_final:
         description: Learning rate at the last step.
         type: number
