@@ -7,6 +7,8 @@ experiments:
   variants: [CSWL]                # models trained and evaluated by `snakemake` (rule all)
   table1: [N, CS, CSL, CSW, CSWL, displacement, single, yang2022]  # `snakemake table1`
   single_identities: [id0, id1, id2]  # identities with their own single-identity models (single, yang2022)
+  variant_settings:               # train_actuation keys of one variant over the section's
+    yang2022: {lr: 1.0e-3}        # SIREN in every layer: at 3e-3 its loss stalls near 1.6 mm (0.7 mm at 1e-3)
   cross_identity: [CSWL, N]       # models scored on style transfer / retargeting against the synthetic truth
   infer:                          # inference examples per training identity (results/{identity}/infer/{task})
     model: CSWL                   # the trained model that drives them

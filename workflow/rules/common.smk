@@ -93,9 +93,14 @@ def train_inputs(wildcards):
     return {k: [identity_inputs(i)[k] for i in ids] for k in PER_IDENTITY_INPUTS}
 
 
+def variant_settings(variant):
+    """train_actuation settings of one Table 1 variant: the section with experiments.variant_settings over it."""
+    own = config["experiments"].get("variant_settings", {}).get(variant, {})
+    return {**config["train_actuation"], **own, "variant": variant}
+
+
 def train_json(model):
-    variant = model.partition("-")[0]
-    cfg = {**config["train_actuation"], "variant": variant}
+    cfg = variant_settings(model.partition("-")[0])
     if cfg.get("contact") is None:  # contact is the fine-tuning's (finetune_json)
         cfg.pop("contact", None)
     return json.dumps(cfg, sort_keys=True, separators=(",", ":"))
@@ -106,7 +111,7 @@ def finetune_json(model):
     tune = dict(config.get("finetune_contact", {}))
     if tune.get("contact") is None:
         tune["contact"] = config["infer"].get("contact") or {}
-    cfg = {**config["train_actuation"], "variant": model.partition("-")[0], **tune}
+    cfg = {**variant_settings(model.partition("-")[0]), **tune}
     return json.dumps(cfg, sort_keys=True, separators=(",", ":"))
 
 

@@ -440,6 +440,14 @@ properties:
         type: array
         items: {type: string}
         default: []
+      variant_settings:
+        description: >-
+          Per Table 1 variant, train_actuation settings that replace the section's (whole keys, e.g. a
+          variant's own learning rate); checked by train-actuation like the section itself.
+        type: object
+        propertyNames: {enum: [N, CS, CSL, CSW, CSWL, displacement, single, yang2022]}
+        additionalProperties: {type: object}
+        default: {}
       cross_identity:
         description: Models also scored on style transfer and retargeting against the synthetic truth.
         type: array
