@@ -149,6 +149,6 @@ def test_jaw_supervision_is_the_mandible_point_distance(identities):
     p.jaw_target = p.jaw_target.clone()
     p.jaw_target[frames] = pred @ Rz
     assert p.jaw_points is None  # the fixture has no mandible
-    assert float(tr.jaw_loss(0, frames)) == pytest.approx(2 * np.sqrt(1 - np.cos(theta)), rel=1e-5)
+    assert float(tr.jaw_loss(0, frames).detach()) == pytest.approx(2 * np.sqrt(1 - np.cos(theta)), rel=1e-5)
     p.jaw_points = torch.tensor([[r, 0.0, 7.0]], dtype=torch.float64)  # distance r from the z axis
-    assert float(tr.jaw_loss(0, frames)) == pytest.approx(2 * r * np.sin(theta / 2), rel=1e-5)
+    assert float(tr.jaw_loss(0, frames).detach()) == pytest.approx(2 * r * np.sin(theta / 2), rel=1e-5)
