@@ -123,8 +123,13 @@ class BoneAttachment:
         if jaw is None:
             return rest.expand(T or 1, -1, -1).clone()
         mask = torch.as_tensor(self.jaw_mask, device=jaw.device)
-        moved = torch.einsum("tij,bj->tbi", jaw[:, :3, :3], rest) + jaw[:, None, :3, 3]
+        moved = rigid_transform(jaw, rest)
         return torch.where(mask[None, :, None], moved, rest.expand_as(moved))
+
+
+def rigid_transform(T: torch.Tensor, P: torch.Tensor) -> torch.Tensor:
+    """Points P (B,3) moved by the transforms T (T,4,4): (T,B,3) (torch, differentiable)."""
+    return torch.einsum("tij,bj->tbi", T[:, :3, :3], P) + T[:, None, :3, 3]
 
 
 def build_simulator(inputs: SimulationInputs, config: SimConfig, device="cpu"):

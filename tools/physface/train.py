@@ -29,7 +29,7 @@ from .layer import LayerStats, simulate, simulate_contact
 from .networks import ConstraintGenerator, NetworkConfig, jaw_to_identity
 from .polar import polar_rotation
 from .sim import ShapeTargetingSim, SimConfig
-from .simulate import BoneAttachment
+from .simulate import BoneAttachment, rigid_transform
 
 log = logging.getLogger("physface.train")
 
@@ -317,9 +317,7 @@ class Trainer:
         tgt = p.jaw_target[frames]
         if p.jaw_points is None:
             return (jaw - tgt).flatten(1).norm(dim=-1).mean()
-        P = p.jaw_points
-        moved, moved_tgt = (torch.einsum("tij,bj->tbi", T[:, :3, :3], P) + T[:, None, :3, 3] for T in (jaw, tgt))
-        return (moved - moved_tgt).norm(dim=-1).mean()
+        return (rigid_transform(jaw, p.jaw_points) - rigid_transform(tgt, p.jaw_points)).norm(dim=-1).mean()
 
     def train_step(self) -> dict:
         cfg = self.cfg
@@ -352,9 +350,11 @@ class Trainer:
             t_sim_fwd += stats.seconds_forward
             t_sim_bwd += stats.seconds_backward
         t1 = time.perf_counter()
-        jaw = torch.stack([self.jaw_loss(k, torch.randint(0, len(p.weights), (min(cfg.jaw_frames, len(p.weights)),),
-                                                          generator=self.rng)) for k, p in enumerate(self.ids)])
-        jaw = jaw.mean()
+        jaw_terms = []
+        for k, p in enumerate(self.ids):  # every identity: the jaw term needs no simulation
+            T = len(p.weights)
+            jaw_terms.append(self.jaw_loss(k, torch.randint(0, T, (min(cfg.jaw_frames, T),), generator=self.rng)))
+        jaw = torch.stack(jaw_terms).mean()
         (cfg.w_jaw * jaw).backward()
         terms["jaw"] = float(jaw.detach())
         t_jaw = time.perf_counter() - t1
