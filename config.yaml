@@ -67,7 +67,7 @@ synth:
     heldout: [id6, id7]
   n_train_frames: 300             # performance frames per identity for training
   n_test_frames: 100              # held-out performance frames per identity
-  sequence_frames: 100            # frames per performance sequence
+  sequence_frames: 50             # frames per performance sequence
   fps: 30.0                       # frame rate of the performances [1/s]
   events_per_second: 5.0          # expression events (smooth bumps, peak 0.6-1) per second: several overlap
   event_seconds: 1.0              # mean duration of an event [s]
@@ -96,6 +96,15 @@ synth:
   retarget_pairs: [[id0, id1], [id1, id0]]  # [target, source]: target geometry+style, source blendweights
   pair_frames: 50                 # transfer/retarget truth on the first 50 test frames
   contact_sheet: true             # render capture/contact_sheet.png
+
+fit_lattice:                      # per training frame the lattice that meets the capture and the bones
+  face_weight: 10.0               # face constraint per vertex [mu h] (1: 0.26 mm fit, 10: 0.10, 100: 0.074 = noise)
+  bone_weight: 1000.0             # bone constraint per vertex [mu h] (>= simulate.attachment_weight)
+  rtol: 1.0e-4                    # stop of the as-rigid-as-possible solve
+  max_iter: 1000                  # iteration cap (not converging is an error)
+  anderson: 10                    # Anderson history
+  batch: 16                       # frames solved together
+  backend: auto                   # sparse Cholesky backend
 
 train_actuation:
   steps: 300                      # optimizer steps

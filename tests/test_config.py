@@ -10,6 +10,7 @@ import pytest
 import yaml
 from physface.blendshapes import ProjectConfig
 from physface.infer import InferConfig
+from physface.inversion import InversionConfig
 from physface.mapping import MappingConfig
 from physface.sim import SimConfig
 from physface.synth import SynthConfig
@@ -21,7 +22,7 @@ SCHEMA = yaml.safe_load((ROOT / "workflow/schemas/config.schema.yaml").read_text
 CONFIG = yaml.safe_load((ROOT / "config.yaml").read_text())
 STAGES = {"voxelize": VoxelizeConfig, "simulate": SimConfig, "project_blendshapes": ProjectConfig,
           "pretrain_mapping": MappingConfig, "synth": SynthConfig, "train_actuation": TrainConfig,
-          "infer": InferConfig}  # fmt: skip
+          "infer": InferConfig, "fit_lattice": InversionConfig}  # fmt: skip
 
 
 def test_default_config_is_valid():

@@ -40,7 +40,7 @@ def identities():
 def _config(**kw):
     base = dict(steps=20, lr=3e-3, lr_final=3e-3, identities_per_step=2, frames_per_identity=3, w_act=1e-3,
                 network=dict(width=32, depth=2, code_width=16, style_dim=4, omega0=3.0),
-                simulate=dict(rtol=1e-7))  # fmt: skip
+                simulate=dict(rtol=1e-7), val_sequences=0)  # fmt: skip
     base.update(kw)
     return TrainConfig.from_dict(base)
 

@@ -82,6 +82,34 @@ class TrainConfig:
     """At most this many of the mandible's attached points in the jaw supervision (evenly strided)."""
     act_samples: int = 2048
     """N_a: Gauss points sampled per frame for the actuation regularizer."""
+    val_sequences: int = 1
+    """Validation split: the last this many performance sequences of every identity's training capture are held
+    out (never trained on); settings, schedules and the early stop are chosen on them. 0: no validation."""
+    val_frames: int = 10
+    """Held-out frames per identity simulated at each validation (evenly strided over its validation frames)."""
+    val_every: int = 25
+    """Steps between validations (and at the end of the physics-informed fit)."""
+    patience: int = 4
+    """Early stop after this many validations in a row without a new best (relative gain below min_improvement);
+    the written model is the best one by validation error. 0: never stop early."""
+    min_improvement: float = 0.005
+    """Relative drop of the validation error that counts as a new best."""
+    fit_steps: int = 0
+    """Physics-informed start (physics variants): steps of supervised regression of the actuation network onto the
+    inverted actuations A* = S(F(x_t)) of the fitted lattices (physface fit-lattice), with the jaw term, before the
+    end-to-end steps. 0: start end to end from the initialization."""
+    fit_val_every: int = 0
+    """Steps between validations during the regression (0: only when it ends)."""
+    fit_lr: float = 3e-3
+    """Adam learning rate at the start of the regression (cosine decay to lr_final)."""
+    fit_frames: int = 8
+    """Training frames per identity (every identity, every regression step)."""
+    fit_points: int = 2048
+    """Gauss points per identity and regression step (random)."""
+    fit_min_stretch: float = 0.2
+    """Lower clamp of the principal stretches of A*."""
+    fit_max_stretch: float = 5.0
+    """Upper clamp of the principal stretches of A*."""
     displacement_scale_mm: float = 10.0
     """displacement variant: network output times this is the face displacement [mm]."""
     checkpoint_every: int = 50
@@ -106,6 +134,12 @@ class TrainConfig:
             raise ValueError(f"unknown variant {cfg.variant!r}; expected one of {sorted(VARIANTS)}")
         if cfg.steps < 0 or cfg.identities_per_step < 1 or cfg.frames_per_identity < 1:
             raise ValueError("steps >= 0, identities_per_step >= 1 and frames_per_identity >= 1 are required")
+        if min(cfg.val_sequences, cfg.val_frames - 1, cfg.val_every - 1, cfg.patience, cfg.fit_val_every) < 0:
+            raise ValueError("val_sequences, patience, fit_val_every >= 0 and val_frames, val_every >= 1 are required")
+        if cfg.fit_steps < 0 or cfg.fit_frames < 1 or cfg.fit_points < 1:
+            raise ValueError("fit_steps >= 0, fit_frames >= 1 and fit_points >= 1 are required")
+        if not 0 < cfg.fit_min_stretch < 1 < cfg.fit_max_stretch:
+            raise ValueError("0 < fit_min_stretch < 1 < fit_max_stretch is required")
         NetworkConfig.from_dict(cfg.network)
         SimConfig.from_dict(cfg.simulate)
         if cfg.contact is not None:
@@ -135,6 +169,23 @@ class IdentityData:
     weights: np.ndarray  # (T,K) blendweights
     mapping: object | None = None  # phi: torch module material -> canonical (None: identity)
     lip_mask: np.ndarray | None = None  # (V,) bool collision-prone face vertices (contact training)
+    sequence: np.ndarray | None = None  # (T,) performance sequence of each frame (None: one sequence)
+    lattice_fit: np.ndarray | None = None  # (T,N,3) fitted lattice per frame (physface fit-lattice) [mm]
+
+
+def split_frames(sequence: np.ndarray | None, T: int, val_sequences: int, name: str = "") -> tuple:
+    """(train, validation) frame indices: the last ``val_sequences`` sequences (in order of appearance) held out."""
+    seq = np.zeros(T, np.int64) if sequence is None else np.asarray(sequence)
+    if seq.shape != (T,):
+        raise ValueError(f"identity {name}: sequence must be ({T},), got {seq.shape}")
+    if val_sequences == 0:
+        return np.arange(T), np.zeros(0, np.int64)
+    labels = list(dict.fromkeys(seq.tolist()))
+    if len(labels) <= val_sequences:
+        raise ValueError(f"identity {name}: its training capture has {len(labels)} performance sequence(s); holding "
+                         f"out val_sequences={val_sequences} for validation leaves none to train on")  # fmt: skip
+    val = np.isin(seq, labels[-val_sequences:])
+    return np.flatnonzero(~val), np.flatnonzero(val)
 
 
 def face_normals(V: torch.Tensor, F: torch.Tensor) -> torch.Tensor:
@@ -190,7 +241,19 @@ class _Prepared:
             X = Xc
         self.X = X
         T = len(data.frames_face)
+        self.train_idx, self.val_idx = split_frames(data.sequence, T, cfg.val_sequences, data.name)
         self.cache = None if self.sim is None else self.sim.rest.expand(T, -1, -1).clone()
+        self.fit_target = None  # (T_train, n, 6) float32: A* - I per training frame and query point (canonical)
+        if self.sim is not None and cfg.fit_steps > 0:
+            if data.lattice_fit is None:
+                raise ValueError(f"identity {data.name}: fit_steps > 0 needs its fitted lattices (fit-lattice)")
+            if data.lattice_fit.shape != (T, mesh.n_nodes, 3):
+                raise ValueError(f"identity {data.name}: lattice fit must be ({T},{mesh.n_nodes},3), "
+                                 f"got {data.lattice_fit.shape}")  # fmt: skip
+            self.fit_target, clamped = actuation_targets(mesh, data.lattice_fit[self.train_idx], self.R, cfg)
+            self.cache[self.train_idx] = torch.as_tensor(data.lattice_fit[self.train_idx], device=device)
+            log.info("identity %s: inverted actuations of %d training frames (%d Gauss points clamped)", data.name,
+                     len(self.train_idx), clamped)  # fmt: skip
         self.contact = self.contact_cache = None
         if cfg.contact is not None and self.sim is not None:
             from .contact import ContactConfig, ContactSolver
@@ -202,6 +265,29 @@ class _Prepared:
             self.contact = ContactSolver(self.sim, Wc, tri, ContactConfig.from_dict(cfg.contact))
             # per frame the last contact solution: collision-free by construction, the next solve starts there
             self.contact_cache = np.broadcast_to(mesh.nodes, (T, *mesh.nodes.shape)).copy()
+
+
+#: weights of (xx, yy, zz, yz, xz, xy) so that the weighted squared 6-vector is the squared Frobenius norm
+SYM6_WEIGHTS = (1.0, 1.0, 1.0, 2.0, 2.0, 2.0)
+
+
+def actuation_targets(mesh, x: np.ndarray, R: torch.Tensor | None, cfg: TrainConfig, chunk: int = 16):
+    """Regression targets of the physics-informed start: (T,n,6) float32 ``A* - I`` at the query points, in the
+    frame the network answers in (``R A* R^T`` with the warp, Eq. 3 inverted), and the count of clamped points."""
+    from .inversion import stretch_targets
+
+    out, clamped = [], 0
+    idx = torch.tensor([[0, 0], [1, 1], [2, 2], [1, 2], [0, 2], [0, 1]])
+    for s in range(0, len(x), chunk):
+        A, c = stretch_targets(mesh, torch.as_tensor(x[s : s + chunk]), cfg.fit_min_stretch, cfg.fit_max_stretch)
+        A = A.reshape(A.shape[0], -1, 3, 3)
+        if R is not None:
+            Rd = R.to(A.dtype)
+            A = Rd[None] @ A @ Rd.transpose(1, 2)[None]
+        A = A - torch.eye(3, dtype=A.dtype)
+        out.append(A[..., idx[:, 0], idx[:, 1]].to(torch.float32))
+        clamped += int(c.sum())
+    return torch.cat(out), clamped
 
 
 class Trainer:
@@ -226,6 +312,7 @@ class Trainer:
         self.ids = [_Prepared(d, cfg, self.device) for d in identities]
         self.step = 0
         self.history: list[dict] = []
+        self.best, self.stale, self.stopped = None, 0, None
 
     def _optimizer(self) -> torch.optim.Adam:
         """Adam over the generator; the Lipschitz bounds c_i in their own group (``lr_lipschitz_scale``)."""
@@ -319,21 +406,107 @@ class Trainer:
             return (jaw - tgt).flatten(1).norm(dim=-1).mean()
         return (rigid_transform(jaw, p.jaw_points) - rigid_transform(tgt, p.jaw_points)).norm(dim=-1).mean()
 
+    @property
+    def total_steps(self) -> int:
+        """Regression steps of the physics-informed start plus end-to-end steps."""
+        return (self.cfg.fit_steps if self.ids[0].fit_target is not None else 0) + self.cfg.steps
+
+    @property
+    def fitting(self) -> bool:
+        """True while the physics-informed regression runs (the first fit_steps steps)."""
+        return self.ids[0].fit_target is not None and self.step < self.cfg.fit_steps
+
+    def _set_lr(self, lr0: float, step: int, steps: int) -> float:
+        """Cosine decay from lr0 to lr_final over ``steps``, applied to every parameter group."""
+        cfg = self.cfg
+        lr = float(cfg.lr_final + 0.5 * (lr0 - cfg.lr_final) * (1 + np.cos(np.pi * step / max(steps, 1))))
+        for g in self.optimizer.param_groups:
+            g["lr"] = lr * g.get("lr_scale", 1.0)
+        return lr
+
+    def _sample(self, idx: np.ndarray, n: int) -> torch.Tensor:
+        """n frames drawn (with replacement) from the frame indices ``idx``."""
+        return torch.as_tensor(idx)[torch.randint(0, len(idx), (min(n, len(idx)),), generator=self.rng)]
+
+    def _jaw_and_lipschitz(self, terms: dict) -> float:
+        """The jaw term on frames of every identity and the Lipschitz term, back-propagated; their seconds."""
+        cfg = self.cfg
+        t1 = time.perf_counter()
+        jaw = torch.stack([self.jaw_loss(k, self._sample(p.train_idx, cfg.jaw_frames)) for k, p in enumerate(self.ids)])
+        jaw = jaw.mean()
+        (cfg.w_jaw * jaw).backward()
+        terms["jaw"] = float(jaw.detach())
+        lip = self.model.lipschitz_loss()
+        if self.cfg.switches["lipschitz"]:
+            (cfg.w_lip * lip).backward()
+        terms["lipschitz"] = float(lip.detach())
+        return time.perf_counter() - t1
+
+    def step_once(self) -> dict:
+        """One optimizer step: a regression step of the physics-informed start, or an end-to-end step."""
+        return self.fit_step() if self.fitting else self.train_step()
+
+    def fit_step(self) -> dict:
+        """Supervised regression of the actuation network onto the inverted actuations A* (no simulation): every
+        identity, fit_frames training frames and fit_points Gauss points each, squared Frobenius distance; plus the
+        jaw and Lipschitz terms."""
+        cfg = self.cfg
+        t0 = time.perf_counter()
+        lr = self._set_lr(cfg.fit_lr, self.step, cfg.fit_steps)
+        self.optimizer.zero_grad()
+        wts = torch.tensor(SYM6_WEIGHTS, device=self.device)
+        total = 0.0
+        for k, p in enumerate(self.ids):
+            loc = torch.randint(0, len(p.train_idx), (min(cfg.fit_frames, len(p.train_idx)),), generator=self.rng)
+            pts = torch.randint(0, p.X.shape[0], (min(cfg.fit_points, p.X.shape[0]),), generator=self.rng)
+            b = p.weights[torch.as_tensor(p.train_idx)[loc]]
+            m = self.model.modulation_code(self.model.code(b, self.model.style_codes[k].expand(len(b), -1)))
+            a = self.model.actuation(p.X[pts].expand(len(b), -1, -1), m[:, None].expand(-1, len(pts), -1))
+            L = (((a - p.fit_target[loc][:, pts]) ** 2) * wts).sum(-1).mean()
+            (L / len(self.ids)).backward()
+            total += float(L.detach()) / len(self.ids)
+        terms = {"fit": total}
+        t_jaw = self._jaw_and_lipschitz(terms)
+        self.optimizer.step()
+        self.step += 1
+        record = {"step": self.step, "phase": "fit", "lr": lr, **terms, "seconds_jaw": t_jaw,
+                  "seconds": time.perf_counter() - t0}  # fmt: skip
+        self.history.append(record)
+        return record
+
+    @torch.no_grad()
+    def validate(self, frames_per_identity: int | None = None) -> dict:
+        """Mean per-vertex error [mm] of the simulated face on the held-out validation frames of every identity
+        (``val_frames`` of them, evenly strided): {"val": mean over identities, "val_<name>": per identity}."""
+        n = frames_per_identity or self.cfg.val_frames
+        out = {}
+        for k, p in enumerate(self.ids):
+            if not len(p.val_idx):
+                continue
+            sel = p.val_idx[np.unique(np.linspace(0, len(p.val_idx) - 1, min(n, len(p.val_idx))).round().astype(int))]
+            errs = []
+            for s in range(0, len(sel), 8):
+                fr = torch.as_tensor(sel[s : s + 8])
+                face, _, _ = self.predict(k, fr)
+                errs.append((face - p.target[fr]).norm(dim=-1).mean(1))
+            out[f"val_{p.data.name}"] = float(torch.cat(errs).mean())
+        if out:
+            out["val"] = float(np.mean(list(out.values())))
+        return out
+
     def train_step(self) -> dict:
         cfg = self.cfg
         t0 = time.perf_counter()
-        lr = float(cfg.lr_final + 0.5 * (cfg.lr - cfg.lr_final) * (1 + np.cos(np.pi * self.step / max(cfg.steps, 1))))
-        for g in self.optimizer.param_groups:
-            g["lr"] = lr * g.get("lr_scale", 1.0)
+        e2e = self.step - (self.total_steps - cfg.steps)
+        lr = self._set_lr(cfg.lr, e2e, cfg.steps)
         n_id = min(cfg.identities_per_step, len(self.ids))
         chosen = torch.randperm(len(self.ids), generator=self.rng)[:n_id].tolist()
         self.optimizer.zero_grad()
-        record = {"step": self.step, "lr": lr, "identities": [self.ids[k].data.name for k in chosen]}
+        record = {"step": self.step, "phase": "train", "lr": lr, "identities": [self.ids[k].data.name for k in chosen]}
         terms = {"position": 0.0, "normal": 0.0, "actuation": 0.0}
         pd_its, t_fwd, t_bwd, t_sim_fwd, t_sim_bwd = [], 0.0, 0.0, 0.0, 0.0
         for k in chosen:
-            T = len(self.ids[k].data.frames_face)
-            frames = torch.randint(0, T, (min(cfg.frames_per_identity, T),), generator=self.rng)
+            frames = self._sample(self.ids[k].train_idx, cfg.frames_per_identity)
             stats = LayerStats()
             t1 = time.perf_counter()
             L = self.losses(k, frames, stats)
@@ -349,21 +522,10 @@ class Trainer:
             pd_its.extend(c.iterations for c in stats.contact)
             t_sim_fwd += stats.seconds_forward
             t_sim_bwd += stats.seconds_backward
-        t1 = time.perf_counter()
-        jaw_terms = []
-        for k, p in enumerate(self.ids):  # every identity: the jaw term needs no simulation
-            T = len(p.weights)
-            jaw_terms.append(self.jaw_loss(k, torch.randint(0, T, (min(cfg.jaw_frames, T),), generator=self.rng)))
-        jaw = torch.stack(jaw_terms).mean()
-        (cfg.w_jaw * jaw).backward()
-        terms["jaw"] = float(jaw.detach())
-        t_jaw = time.perf_counter() - t1
-        lip = self.model.lipschitz_loss()
-        if self.cfg.switches["lipschitz"]:
-            (cfg.w_lip * lip).backward()
+        t_jaw = self._jaw_and_lipschitz(terms)  # every identity: the jaw term needs no simulation
         self.optimizer.step()
         self.step += 1
-        record.update(terms, lipschitz=float(lip.detach()), pd_iterations=float(np.mean(pd_its)) if pd_its else 0.0,
+        record.update(terms, pd_iterations=float(np.mean(pd_its)) if pd_its else 0.0,
                       seconds_forward=t_fwd, seconds_backward=t_bwd, seconds_sim_forward=t_sim_fwd,
                       seconds_sim_backward=t_sim_bwd, seconds_network=t_fwd - t_sim_fwd + t_bwd - t_sim_bwd + t_jaw,
                       seconds=time.perf_counter() - t0)  # fmt: skip
@@ -412,11 +574,17 @@ class Trainer:
 
     # ------------------------------------------------------------------ checkpoints
     def fingerprint(self) -> str:
-        """The training configuration and identities as JSON: a checkpoint resumes only the run it came from."""
+        """The settings, the identities and the content of every input as JSON: a checkpoint resumes only the run
+        it came from. ``steps`` is left out, so raising it continues a finished run."""
         import json
 
-        cfg = {k: v for k, v in asdict(self.cfg).items() if k not in ("checkpoint_every", "log_every")}
-        return json.dumps({"config": cfg, "identities": [p.data.name for p in self.ids]}, sort_keys=True, default=str)
+        skip = ("steps", "checkpoint_every", "log_every")
+        cfg = {k: v for k, v in asdict(self.cfg).items() if k not in skip}
+        return json.dumps({"config": cfg, "identities": [p.data.name for p in self.ids],
+                           "inputs": [content_digest(p.data) for p in self.ids], "init": self.init_digest},
+                          sort_keys=True, default=str)  # fmt: skip
+
+    init_digest: str | None = None  # digest of the model a fine-tuning starts from
 
     def state(self) -> dict:
         return {"step": self.step, "model": self.model.state_dict(), "optimizer": self.optimizer.state_dict(),
@@ -424,7 +592,8 @@ class Trainer:
                 "rng": self.rng.get_state(), "torch_rng": torch.get_rng_state(),
                 "caches": [p.cache for p in self.ids], "history_len": len(self.history),
                 "contact_caches": [None if p.contact_cache is None else torch.as_tensor(p.contact_cache)
-                                   for p in self.ids]}  # fmt: skip
+                                   for p in self.ids],
+                "best": self.best, "stale": self.stale, "stopped": self.stopped}  # fmt: skip
 
     def load_state(self, st: dict) -> None:
         self.step = int(st["step"])
@@ -437,14 +606,88 @@ class Trainer:
         for p, c in zip(self.ids, st.get("contact_caches") or [None] * len(self.ids)):
             if c is not None:
                 p.contact_cache = c.numpy().copy()
+        self.best, self.stale, self.stopped = st["best"], int(st["stale"]), st["stopped"]
+
+    # ------------------------------------------------------------------ validation and early stop
+    best: dict | None = None  # {"step", "val", "model": state_dict} of the best validation so far
+    stale: int = 0  # validations in a row without a new best
+    stopped: str | None = None  # why training ended before total_steps (early stop), or None
+
+    def validation_due(self, was_fitting: bool) -> bool:
+        """Whether a validation follows the step just taken (``was_fitting``: it was a regression step)."""
+        every = self.cfg.fit_val_every if was_fitting else self.cfg.val_every
+        return bool(every and self.step % every == 0) or self.step == self.total_steps or \
+            (was_fitting and not self.fitting)  # fmt: skip
+
+    def run_validation(self) -> dict | None:
+        """Validate, update the best model and the early stop, append the record to the history and return it
+        (None without validation frames)."""
+        t0 = time.perf_counter()
+        v = self.validate()
+        if not v:
+            return None
+        new = self.after_validation(v["val"])
+        rec = {"step": self.step, "phase": "validation", **v, "best": new, "seconds": time.perf_counter() - t0}
+        self.history.append(rec)
+        return rec
+
+    def after_validation(self, val: float) -> bool:
+        """Record a validation error [mm]; returns True when it is a new best. Raises TrainingDiverged when it is
+        not finite or more than 5x the best (the last checkpoint, written before, stays the last good one)."""
+        import copy
+
+        if not np.isfinite(val) or (self.best is not None and val > 5.0 * self.best["val"]):
+            best = "none yet" if self.best is None else f"{self.best['val']:.4f} mm at step {self.best['step']}"
+            raise TrainingDiverged(f"validation error {val:.4g} mm at step {self.step} (best {best}): the training "
+                                   "diverged; the last checkpoint is kept")  # fmt: skip
+        gain = self.best is None or val < (1.0 - self.cfg.min_improvement) * self.best["val"]
+        if self.best is None or val < self.best["val"]:  # a small gain does not reset patience, but is kept
+            self.best = {"step": self.step, "val": float(val), "model": copy.deepcopy(self.model.state_dict())}
+        if gain:
+            self.stale = 0
+            return True
+        self.stale += 1
+        if self.cfg.patience and self.stale >= self.cfg.patience and not self.fitting:
+            self.stopped = (f"early stop at step {self.step}: {self.stale} validations without a "
+                            f"{100 * self.cfg.min_improvement:g}% gain; best {self.best['val']:.4f} mm at step "
+                            f"{self.best['step']}")  # fmt: skip
+        return False
 
     def meta(self) -> dict:
+        best = None if self.best is None else {"step": self.best["step"], "val_mm": self.best["val"]}
         return {"variant": self.cfg.variant, "identities": [p.data.name for p in self.ids],
-                "network": asdict(self.net_config), "config": asdict(replace(self.cfg)), "step": self.step}  # fmt: skip
+                "network": asdict(self.net_config), "config": asdict(replace(self.cfg)), "step": self.step,
+                "best": best, "stopped": self.stopped,
+                "train_frames": {p.data.name: len(p.train_idx) for p in self.ids},
+                "val_frames": {p.data.name: len(p.val_idx) for p in self.ids}}  # fmt: skip
 
 
-def load_identity(name, hexmesh, embedding, capture, meta, weights, mapping, mapping_meta) -> IdentityData:
-    """An identity's training inputs from its stage outputs (paths), checked for consistency."""
+class TrainingDiverged(RuntimeError):
+    """The validation error turned non-finite or blew up; the message names the step."""
+
+
+def content_digest(data: IdentityData) -> str:
+    """A digest of everything an identity brings to training (arrays, embedding, mapping weights)."""
+    import hashlib
+
+    h = hashlib.blake2b(digest_size=16)
+    arrays = [data.hexmesh.nodes, data.hexmesh.hexes, data.faces, data.jaw_frame, data.frames_face, data.frames_jaw,
+              data.weights, data.sequence, data.lattice_fit, data.lip_mask]  # fmt: skip
+    for name in sorted(data.embedding.surfaces):
+        e = data.embedding[name]
+        arrays += [e.hex, e.weights, e.attached]
+    if data.mapping is not None:
+        arrays += [v.detach().cpu().numpy() for v in data.mapping.state_dict().values()]
+    for a in arrays:
+        h.update(b"none" if a is None else np.ascontiguousarray(a).tobytes())
+    return h.hexdigest()
+
+
+def load_identity(name, hexmesh, embedding, capture, meta, weights, mapping, mapping_meta,
+                  lattice_fit=None) -> IdentityData:  # fmt: skip
+    """An identity's training inputs from its stage outputs (paths), checked for consistency.
+
+    ``lattice_fit``: the identity's fit-lattice output (the physics-informed start), or None."""
     from .embedding import Embedding
     from .io import InputError, load_npz
     from .lattice import HexMesh
@@ -463,29 +706,44 @@ def load_identity(name, hexmesh, embedding, capture, meta, weights, mapping, map
         raise InputError(capture, f"face must be (T,{V},3) to match the embedding, got {cap['face'].shape}")
     if len(w) != len(cap["face"]):
         raise InputError(weights, f"train_weights has {len(w)} frames, the capture {len(cap['face'])}")
+    seq = cap.get("sequence")
+    if seq is not None and seq.shape != (len(cap["face"]),):
+        raise InputError(capture, f"sequence must be ({len(cap['face'])},), got {seq.shape}")
+    fit = None
+    if lattice_fit is not None:
+        fit = load_npz(lattice_fit, required=("x",))["x"]
+        if fit.shape != (len(cap["face"]), mesh.n_nodes, 3):
+            raise InputError(lattice_fit, f"x must be ({len(cap['face'])},{mesh.n_nodes},3) for {capture} and "
+                                          f"{hexmesh}, got {fit.shape}: fitted to other inputs")  # fmt: skip
     return IdentityData(name=name, hexmesh=mesh, embedding=emb, faces=emb.faces["face"], jaw_frame=m["jaw_frame"],
                         frames_face=cap["face"], frames_jaw=cap["mandible"], weights=w,
                         mapping=load_mapping(mapping, mapping_meta),
-                        lip_mask=None if lip is None else np.asarray(lip, bool))  # fmt: skip
+                        lip_mask=None if lip is None else np.asarray(lip, bool), sequence=seq,
+                        lattice_fit=fit)  # fmt: skip
 
 
 def run_training(data: list[IdentityData], cfg: TrainConfig, device, out_model, out_meta, out_log, checkpoint,
-                 resume: bool = True, progress: bool = False, init_model=None, init_meta=None) -> Trainer:  # fmt: skip
-    """Train to ``cfg.steps`` with checkpoints; resume from ``checkpoint`` when it exists and ``resume``.
+                 resume: bool = True, progress: bool = False, init_model=None, init_meta=None,
+                 out_curve=None) -> Trainer:  # fmt: skip
+    """Train with checkpoints, validation and early stopping; resume from ``checkpoint`` when it exists, ``resume``
+    is set and it was written by this run (same settings and input content).
 
-    ``init_model`` / ``init_meta``: start from a trained model of the same identities and network (fine-tuning,
-    e.g. with contact) instead of a fresh initialization."""
+    The physics-informed regression (``fit_steps``) comes first, then the end-to-end steps; every ``val_every``
+    steps (and when the regression ends) the held-out validation frames are simulated, and the written model is
+    the best by validation error. SIGTERM/SIGINT write a checkpoint, then exit. ``init_model`` / ``init_meta``:
+    start from a trained model of the same identities and network (fine-tuning, e.g. with contact).
+    ``out_curve``: a PNG of the training and validation curves."""
+    import hashlib
     import json
+    import signal
     from pathlib import Path
 
     from tqdm.auto import tqdm
 
-    from .io import atomic_path
+    from .io import InputError, atomic_path
 
     trainer = Trainer(data, cfg, device=device)
     if init_model is not None:
-        from .io import InputError
-
         meta = json.loads(Path(init_meta).read_text())
         names = [d.name for d in data]
         if meta.get("identities") != names:
@@ -494,42 +752,113 @@ def run_training(data: list[IdentityData], cfg: TrainConfig, device, out_model, 
             trainer.model.load_state_dict(torch.load(init_model, map_location=trainer.device, weights_only=True))
         except Exception as exc:
             raise InputError(init_model, f"cannot start this training ({exc})") from exc
+        trainer.init_digest = hashlib.blake2b(Path(init_model).read_bytes(), digest_size=16).hexdigest()
         log.info("starting from %s (trained %s steps)", init_model, meta.get("step"))
     ckpt = Path(checkpoint)
+    partial = Path(out_log).with_suffix(".partial.json")
     if resume and ckpt.is_file():
-        st = torch.load(ckpt, map_location=trainer.device, weights_only=True)
+        try:
+            st = torch.load(ckpt, map_location=trainer.device, weights_only=True)
+        except Exception as exc:
+            problem = f"is not a readable checkpoint ({type(exc).__name__}); delete it to start afresh"
+            raise InputError(ckpt, problem) from exc
         if st.get("fingerprint") != trainer.fingerprint():
-            log.warning("%s was written by a run with other settings or identities; starting afresh", ckpt)
+            log.warning("%s was written by a run with other settings or inputs; starting afresh", ckpt)
         else:
             trainer.load_state(st)
-            log_path = Path(out_log).with_suffix(".partial.json")
-            if log_path.is_file():
-                trainer.history = json.loads(log_path.read_text())[: st["history_len"]]
+            if partial.is_file():
+                trainer.history = json.loads(partial.read_text())[: st["history_len"]]
             log.info("resumed from %s at step %d", ckpt, trainer.step)
 
     def save_checkpoint():
         with atomic_path(ckpt, suffix=".pt") as tmp:
             torch.save(trainer.state(), tmp)
-        with atomic_path(Path(out_log).with_suffix(".partial.json")) as tmp:
+        with atomic_path(partial) as tmp:
             tmp.write_text(json.dumps(trainer.history))
 
-    bar = tqdm(total=cfg.steps, initial=trainer.step, desc="train", unit="step", disable=not progress)
-    while trainer.step < cfg.steps:
-        rec = trainer.train_step()
-        bar.update(1)
-        if trainer.step % cfg.log_every == 0 or trainer.step == cfg.steps:
-            log.info("step %d: position %.4f mm, normal %.4g, actuation %.4g, jaw %.4g, lipschitz %.4g, "
-                     "PD its %.1f, %.2f s (network %.2f, sim forward %.2f, sim backward %.2f)", trainer.step,
-                     rec["position"], rec["normal"], rec["actuation"], rec["jaw"], rec["lipschitz"],
-                     rec["pd_iterations"], rec["seconds"], rec["seconds_network"], rec["seconds_sim_forward"],
-                     rec["seconds_sim_backward"])  # fmt: skip
-        if trainer.step % cfg.checkpoint_every == 0:
-            save_checkpoint()
-    bar.close()
+    interrupted = []
+
+    def on_signal(signum, frame):
+        interrupted.append(signum)
+
+    handlers = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGTERM, signal.SIGINT)}
+    total = trainer.total_steps
+    bar = tqdm(total=total, initial=trainer.step, desc="train", unit="step", disable=not progress)
+    try:
+        while trainer.step < total and trainer.stopped is None:
+            was_fitting = trainer.fitting
+            rec = trainer.step_once()
+            bar.update(1)
+            if trainer.step % cfg.log_every == 0 or trainer.step == total:
+                _log_step(trainer.step, rec)
+            if trainer.validation_due(was_fitting) and (v := trainer.run_validation()) is not None:
+                log.info("step %d: validation %.4f mm%s (%.1f s)", trainer.step, v["val"],
+                         " (best)" if v["best"] else "", v["seconds"])  # fmt: skip
+            if trainer.step % cfg.checkpoint_every == 0 or trainer.stopped is not None:
+                save_checkpoint()
+            if interrupted:
+                save_checkpoint()
+                log.warning("signal %d: checkpoint written at step %d; exiting", interrupted[0], trainer.step)
+                raise SystemExit(128 + interrupted[0])
+    finally:
+        bar.close()
+        for sig, hnd in handlers.items():
+            signal.signal(sig, hnd)
+    save_checkpoint()  # the finished state (same fingerprint only: a changed run cannot take it)
+    if trainer.stopped:
+        log.info("%s", trainer.stopped)
+    state = trainer.model.state_dict() if trainer.best is None else trainer.best["model"]
     with atomic_path(out_model, suffix=".pt") as tmp:
-        torch.save(trainer.model.state_dict(), tmp)
+        torch.save(state, tmp)
     with atomic_path(out_meta, suffix=".json") as tmp:
         tmp.write_text(json.dumps(trainer.meta(), indent=2))
     with atomic_path(out_log, suffix=".json") as tmp:
         tmp.write_text(json.dumps(trainer.history, indent=1))
+    if out_curve is not None:
+        with atomic_path(out_curve, suffix=".png") as tmp:
+            plot_training_curve(trainer.history, tmp, title=f"{cfg.variant}")
     return trainer
+
+
+def _log_step(step: int, rec: dict) -> None:
+    if rec["phase"] == "fit":
+        log.info("step %d (fit): actuation %.4g, jaw %.4g mm, %.2f s", step, rec["fit"], rec["jaw"], rec["seconds"])
+        return
+    log.info("step %d: position %.4f mm, normal %.4g, actuation %.4g, jaw %.4g, lipschitz %.4g, "
+             "PD its %.1f, %.2f s (network %.2f, sim forward %.2f, sim backward %.2f)", step,
+             rec["position"], rec["normal"], rec["actuation"], rec["jaw"], rec["lipschitz"],
+             rec["pd_iterations"], rec["seconds"], rec["seconds_network"], rec["seconds_sim_forward"],
+             rec["seconds_sim_backward"])  # fmt: skip
+
+
+def plot_training_curve(history: list[dict], path, title: str = "") -> None:
+    """Training position term and validation error [mm] against step (and the regression loss) as a PNG."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4))
+    tr = [(r["step"], r["position"]) for r in history if r.get("phase") == "train"]
+    va = [(r["step"], r["val"]) for r in history if r.get("phase") == "validation"]
+    if tr:
+        s, v = np.array(tr).T
+        k = max(1, len(v) // 50)
+        ax.plot(s, v, color="0.75", lw=0.8, label="training position term (per step)")
+        if k > 1:
+            ax.plot(s[k - 1 :], np.convolve(v, np.ones(k) / k, "valid"), color="C0", label=f"training, mean of {k}")
+    if va:
+        s, v = np.array(va).T
+        ax.plot(s, v, "o-", color="C3", ms=3, label="validation error")
+    fit = [r["step"] for r in history if r.get("phase") == "fit"]
+    if fit:
+        ax.axvspan(0, max(fit), color="C2", alpha=0.08, label="physics-informed regression")
+    ax.set_xlabel("step")
+    ax.set_ylabel("mean per-vertex error [mm]")
+    ax.set_yscale("log")
+    ax.set_title(title)
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, format="png", dpi=110)
+    plt.close(fig)

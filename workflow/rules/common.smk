@@ -85,12 +85,17 @@ def identity_inputs(identity):
         "mapping_meta": expand(rules.pretrain_mapping.output.meta, identity=identity)[
             0
         ],
+        "lattice_fit": expand(rules.fit_lattice.output.fit, identity=identity)[0],
     }
+
+
+# training also takes the fitted lattices (the physics-informed start); evaluation does not
+TRAIN_INPUTS = PER_IDENTITY_INPUTS + ("lattice_fit",)
 
 
 def train_inputs(wildcards):
     ids = model_identities(wildcards.model)
-    return {k: [identity_inputs(i)[k] for i in ids] for k in PER_IDENTITY_INPUTS}
+    return {k: [identity_inputs(i)[k] for i in ids] for k in TRAIN_INPUTS}
 
 
 def variant_settings(variant):

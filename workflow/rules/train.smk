@@ -1,8 +1,37 @@
-# Actuation training (paper 4.2-4.5): one cross-identity stage per model.
+# Actuation training (paper 4.2-4.5): the physics-informed start per identity, then one cross-identity stage per
+# model.
 # Needs: per training identity its lattice, embedding, train capture, meta, blendweights and mapping.
-# Makes: results/all/train_actuation/{model}/{model.pt, model.json, train_log.json}; a checkpoint.pt beside them
-#        that a rerun resumes from. {model} is a variant (N, CS, CSL, CSW, CSWL, displacement) or, for the
-#        single-identity variants, "<variant>-<identity>" (single-id0, yang2022-id0, ...).
+# Makes: results/{identity}/fit_lattice/{lattice_fit.npz, report.json} (per training frame the lattice that meets
+#        the capture and the bones); results/all/train_actuation/{model}/{model.pt, model.json, train_log.json,
+#        train_curve.png}; a checkpoint.pt beside them that a rerun of the same run resumes from. {model} is a
+#        variant (N, CS, CSL, CSW, CSWL, displacement) or, for the single-identity variants,
+#        "<variant>-<identity>" (single-id0, yang2022-id0, ...).
+
+
+rule fit_lattice:
+    input:
+        hexmesh=rules.voxelize.output.hexmesh,
+        embedding=rules.voxelize.output.embedding,
+        capture=rules.synth.output.train,
+    output:
+        fit="results/{identity}/fit_lattice/lattice_fit.npz",
+        report="results/{identity}/fit_lattice/report.json",
+    log:
+        "logs/fit_lattice/{identity}.log",
+    benchmark:
+        "benchmarks/fit_lattice/{identity}.tsv"
+    conda:
+        "../envs/physface.yaml"
+    resources:
+        mem_mb=3000,
+        runtime=20,
+    params:
+        config=stage_json("fit_lattice"),
+        mu=config["simulate"]["mu"],
+    shell:
+        "physface fit-lattice --hexmesh {input.hexmesh} --embedding {input.embedding} --capture {input.capture}"
+        " --config '{params.config}' --mu {params.mu} --threads 1 --out {output.fit}"
+        " --out-report {output.report} --no-progress 2> {log}"
 
 
 rule train_actuation:
@@ -12,6 +41,7 @@ rule train_actuation:
         model="results/all/train_actuation/{model}/model.pt",
         meta="results/all/train_actuation/{model}/model.json",
         log_json="results/all/train_actuation/{model}/train_log.json",
+        curve="results/all/train_actuation/{model}/train_curve.png",
     log:
         "logs/train_actuation/{model}.log",
     benchmark:
@@ -25,7 +55,7 @@ rule train_actuation:
     params:
         config=lambda wildcards: train_json(wildcards.model),
         identities=lambda wildcards, input: per_identity_args(
-            input, model_identities(wildcards.model)
+            input, model_identities(wildcards.model), TRAIN_INPUTS
         ),
         checkpoint=lambda wildcards, output: os.path.join(
             os.path.dirname(output.model), "checkpoint.pt"
@@ -34,6 +64,7 @@ rule train_actuation:
     shell:
         "physface train-actuation {params.identities} --config '{params.config}' --seed {params.seed}"
         " --threads {threads} --out-model {output.model} --out-meta {output.meta} --out-log {output.log_json}"
+        " --out-curve {output.curve}"
         " --checkpoint {params.checkpoint} --no-progress 2> {log}"
 
 
@@ -51,6 +82,7 @@ rule finetune_contact:
         model="results/all/finetune_contact/{model}/model.pt",
         meta="results/all/finetune_contact/{model}/model.json",
         log_json="results/all/finetune_contact/{model}/train_log.json",
+        curve="results/all/finetune_contact/{model}/train_curve.png",
     log:
         "logs/finetune_contact/{model}.log",
     benchmark:
@@ -64,7 +96,7 @@ rule finetune_contact:
     params:
         config=lambda wildcards: finetune_json(wildcards.model),
         identities=lambda wildcards, input: per_identity_args(
-            input, model_identities(wildcards.model)
+            input, model_identities(wildcards.model), TRAIN_INPUTS
         ),
         checkpoint=lambda wildcards, output: os.path.join(
             os.path.dirname(output.model), "checkpoint.pt"
@@ -74,4 +106,5 @@ rule finetune_contact:
         "physface train-actuation {params.identities} --config '{params.config}' --seed {params.seed}"
         " --threads {threads} --init-model {input.init_model} --init-meta {input.init_meta}"
         " --out-model {output.model} --out-meta {output.meta} --out-log {output.log_json}"
+        " --out-curve {output.curve}"
         " --checkpoint {params.checkpoint} --no-progress 2> {log}"

@@ -495,6 +495,45 @@ properties:
             description: The press example closes the jaw this many degrees beyond the model's (lips pressed).
             type: number
             default: 8.0
+  fit_lattice:
+    description: Per training frame the lattice deformation that meets the capture and the bones (physface fit-lattice; InversionConfig), the start of physics-informed training.
+    type: object
+    additionalProperties: false
+    properties:
+      face_weight:
+        description: Stiffness of the face constraint per face vertex, in units of mu * h.
+        type: number
+        exclusiveMinimum: 0
+        default: 10.0
+      bone_weight:
+        description: Stiffness of the bone constraint per attached bone vertex, in units of mu * h (at least simulate.attachment_weight, or the simulator pulls the bones back).
+        type: number
+        exclusiveMinimum: 0
+        default: 1000.0
+      rtol:
+        description: Stop of the as-rigid-as-possible solve, ||grad|| <= rtol ||grad(rest)||.
+        type: number
+        exclusiveMinimum: 0
+        default: 1.0e-4
+      max_iter:
+        description: Iteration cap of the solve (frames that do not converge are an error).
+        type: integer
+        minimum: 1
+        default: 1000
+      anderson:
+        description: Anderson history of the solve.
+        type: integer
+        minimum: 0
+        default: 10
+      batch:
+        description: Frames solved together (warm-started from the previous batch of the same sequence).
+        type: integer
+        minimum: 1
+        default: 16
+      backend:
+        description: Sparse Cholesky backend (as simulate.backend).
+        enum: [auto, cholmod, cholespy, superlu]
+        default: auto
   train_actuation:
     description: Multi-identity actuation training (physface train-actuation; TrainConfig).
     type: object
@@ -569,6 +608,67 @@ properties:
         type: integer
         minimum: 1
         default: 2048
+      val_sequences:
+        description: Validation split - the last this many performance sequences of every identity's training capture are held out (never trained on); settings, schedules and the early stop are chosen on them (0 - no validation).
+        type: integer
+        minimum: 0
+        default: 1
+      val_frames:
+        description: Held-out frames per identity simulated at each validation (evenly strided over its validation frames).
+        type: integer
+        minimum: 1
+        default: 10
+      val_every:
+        description: Steps between validations (and one when the physics-informed regression ends).
+        type: integer
+        minimum: 1
+        default: 25
+      patience:
+        description: Early stop after this many validations in a row without a new best (relative gain below min_improvement); the written model is the best by validation error (0 - never stop early).
+        type: integer
+        minimum: 0
+        default: 4
+      min_improvement:
+        description: Relative drop of the validation error that counts as a new best.
+        type: number
+        minimum: 0
+        default: 0.005
+      fit_steps:
+        description: Physics-informed start (physics variants) - steps of supervised regression of the actuation network onto the inverted actuations A* = S(F) of the fitted lattices (fit_lattice), with the jaw term, before the end-to-end steps (0 - none).
+        type: integer
+        minimum: 0
+        default: 0
+      fit_val_every:
+        description: Steps between validations during the regression (0 - only when it ends).
+        type: integer
+        minimum: 0
+        default: 0
+      fit_lr:
+        description: Adam learning rate at the start of the regression (cosine decay to lr_final).
+        type: number
+        exclusiveMinimum: 0
+        default: 3.0e-3
+      fit_frames:
+        description: Training frames per identity in each regression step (every identity, every step).
+        type: integer
+        minimum: 1
+        default: 8
+      fit_points:
+        description: Random Gauss points per identity and regression step.
+        type: integer
+        minimum: 1
+        default: 2048
+      fit_min_stretch:
+        description: Lower clamp of the principal stretches of A*.
+        type: number
+        exclusiveMinimum: 0
+        exclusiveMaximum: 1
+        default: 0.2
+      fit_max_stretch:
+        description: Upper clamp of the principal stretches of A*.
+        type: number
+        exclusiveMinimum: 1
+        default: 5.0
       displacement_scale_mm:
         description: Displacement variant only, network output times this is the face displacement [mm].
         type: number

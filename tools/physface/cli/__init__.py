@@ -18,6 +18,7 @@ COMMANDS = {
     "synth": "synth",
     "project-blendshapes": "project_blendshapes",
     "pretrain-mapping": "pretrain_mapping",
+    "fit-lattice": "fit_lattice",
     "train-actuation": "train_actuation",
     "evaluate": "evaluate",
     "evaluate-model": "evaluate_model",

@@ -40,10 +40,14 @@ PER_IDENTITY = ("hexmesh", "embedding", "capture", "meta", "weights", "mapping",
 @click.option(
     "--mapping-meta", multiple=True, required=True, type=click.Path(dir_okay=False), help="mapping.json per identity."
 )
+@click.option("--lattice-fit", multiple=True, type=click.Path(dir_okay=False),
+              help="fit_lattice/lattice_fit.npz per identity (the physics-informed start, fit_steps > 0).")
 @click.option("--config", "config_json", default=None, help="train_actuation settings (TrainConfig fields) as JSON.")
 @click.option("--out-model", required=True, type=click.Path(dir_okay=False), help="Output model.pt (state_dict).")
 @click.option("--out-meta", required=True, type=click.Path(dir_okay=False), help="Output model.json sidecar.")
 @click.option("--out-log", required=True, type=click.Path(dir_okay=False), help="Output train_log.json (per step).")
+@click.option("--out-curve", type=click.Path(dir_okay=False), default=None,
+              help="Optional train_curve.png (training and validation error against step).")
 @click.option("--checkpoint", required=True, type=click.Path(dir_okay=False), help="Checkpoint file (resumed from).")
 @click.option("--resume/--no-resume", default=True, show_default=True, help="Continue from --checkpoint if present.")
 @click.option("--init-model", type=click.Path(dir_okay=False), default=None,
@@ -51,8 +55,9 @@ PER_IDENTITY = ("hexmesh", "embedding", "capture", "meta", "weights", "mapping",
 @click.option("--init-meta", type=click.Path(dir_okay=False), default=None, help="Its model.json.")
 @click.option("--threads", type=int, default=2, show_default=True, help="Torch CPU threads.")
 @common_options
-def command(identities, hexmesh, embedding, capture, meta, weights, mapping, mapping_meta, config_json, out_model,
-            out_meta, out_log, checkpoint, resume, init_model, init_meta, threads, device, seed, progress):  # fmt: skip
+def command(identities, hexmesh, embedding, capture, meta, weights, mapping, mapping_meta, lattice_fit, config_json,
+            out_model, out_meta, out_log, out_curve, checkpoint, resume, init_model, init_meta, threads, device, seed,
+            progress):  # fmt: skip
     """Train the expression/style actuation model on several identities at once.
 
     --seed sets the seed of initialization and frame sampling (it overrides a seed in --config).
@@ -60,6 +65,12 @@ def command(identities, hexmesh, embedding, capture, meta, weights, mapping, map
     Per-identity options are repeated once per --identity, in the same order. Checkpoints are written every
     checkpoint_every steps; a killed run started again with the same arguments resumes from the last one and
     ends as the uninterrupted run would.
+
+    The last val_sequences performance sequences of every identity's training capture are held out: every
+    val_every steps they are simulated, training stops early when the validation error stops falling, and the
+    model written is the best one by validation error. With fit_steps > 0 (and --lattice-fit per identity) the
+    actuation network is first regressed onto the actuations that reproduce the fitted lattices (no simulation),
+    then trained end to end. The test frames are never read.
 
     Fine-tuning with differentiable collision (the paper's Fig. 16): --init-model/--init-meta of a trained model
     and a config with "contact" (ContactConfig fields) solve every training frame with IPC on the lips and
@@ -75,7 +86,7 @@ def command(identities, hexmesh, embedding, capture, meta, weights, mapping, map
     """
     import torch
 
-    from ..train import TrainConfig, load_identity, run_training
+    from ..train import TrainConfig, TrainingDiverged, load_identity, run_training
 
     torch.set_num_threads(threads)
     lists = dict(zip(PER_IDENTITY, (hexmesh, embedding, capture, meta, weights, mapping, mapping_meta)))
@@ -86,7 +97,17 @@ def command(identities, hexmesh, embedding, capture, meta, weights, mapping, map
         raise click.BadParameter(str(exc), param_hint="--config") from exc
     if (init_model is None) != (init_meta is None):
         raise click.BadParameter("give both or neither", param_hint="--init-model/--init-meta")
-    data = [load_identity(name, **{k: v[i] for k, v in lists.items()}) for i, name in enumerate(identities)]
-    run_training(data, cfg, device=device, out_model=out_model, out_meta=out_meta, out_log=out_log,
-                 checkpoint=checkpoint, resume=resume, progress=progress, init_model=init_model,
-                 init_meta=init_meta)  # fmt: skip
+    if lattice_fit:
+        check_per_identity(identities, lattice_fit=lattice_fit)
+    elif cfg.fit_steps and cfg.switches["physics"]:
+        raise click.BadParameter(f"fit_steps = {cfg.fit_steps} needs a fitted lattice per identity",
+                                 param_hint="--lattice-fit")  # fmt: skip
+    fits = list(lattice_fit) or [None] * len(identities)
+    data = [load_identity(name, **{k: v[i] for k, v in lists.items()}, lattice_fit=fits[i])
+            for i, name in enumerate(identities)]  # fmt: skip
+    try:
+        run_training(data, cfg, device=device, out_model=out_model, out_meta=out_meta, out_log=out_log,
+                     checkpoint=checkpoint, resume=resume, progress=progress, init_model=init_model,
+                     init_meta=init_meta, out_curve=out_curve)  # fmt: skip
+    except TrainingDiverged as exc:
+        raise click.ClickException(str(exc)) from exc
