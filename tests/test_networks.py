@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import pytest
 import torch
 from physface.networks import ConstraintGenerator, LipschitzLinear, NetworkConfig, axis_angle_to_matrix
 
@@ -78,3 +79,30 @@ def test_lipschitz_output_heads_are_not_capped_at_their_scaled_down_start():
         loss.backward()
         opt.step()
     assert float(loss) < 0.1, float(loss)
+
+
+def test_feature_grid_samples_trilinearly_over_the_fitted_box_and_round_trips():
+    """A grid holding a linear function of position returns it exactly at any point inside the box (trilinear
+    interpolation reproduces linear fields); the box fitted to points covers them; a saved model loads back
+    with its grid and box."""
+    from physface.networks import ActuationNetwork
+
+    cfg = NetworkConfig(width=8, depth=2, grid_resolution=5, grid_features=2, lipschitz=False)
+    net = ActuationNetwork(cfg)
+    pts = torch.tensor([[10.0, -20.0, 5.0], [60.0, 30.0, 45.0], [35.0, 0.0, 20.0]])
+    net.set_grid_box(pts, margin=0.1)
+    assert torch.allclose(net.grid_center, torch.tensor([35.0, 5.0, 25.0]))
+    assert float(net.grid_half) == pytest.approx(0.5 * 50.0 * 1.1)
+    r = torch.linspace(-1, 1, 5)
+    zz, yy, xx = torch.meshgrid(r, r, r, indexing="ij")  # grid[..., d, h, w]: w runs along x
+    with torch.no_grad():
+        net.grid[0, 0] = 2.0 * xx - yy + 0.5 * zz + 1.0
+        net.grid[0, 1] = zz
+    u = (pts - net.grid_center) / net.grid_half
+    g = net.grid_features(pts)
+    assert torch.allclose(g[:, 0], 2.0 * u[:, 0] - u[:, 1] + 0.5 * u[:, 2] + 1.0, atol=1e-5)
+    assert torch.allclose(g[:, 1], u[:, 2], atol=1e-5)
+    again = ActuationNetwork(cfg)
+    again.load_state_dict(net.state_dict())
+    m = torch.zeros(3, cfg.depth * cfg.width)
+    assert torch.equal(again(pts, m), net(pts, m))

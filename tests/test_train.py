@@ -152,3 +152,113 @@ def test_jaw_supervision_is_the_mandible_point_distance(identities):
     assert float(tr.jaw_loss(0, frames).detach()) == pytest.approx(2 * np.sqrt(1 - np.cos(theta)), rel=1e-5)
     p.jaw_points = torch.tensor([[r, 0.0, 7.0]], dtype=torch.float64)  # distance r from the z axis
     assert float(tr.jaw_loss(0, frames).detach()) == pytest.approx(2 * r * np.sin(theta / 2), rel=1e-5)
+
+
+def _with_sequences(identities, fit: bool = False):
+    """The identities with two performance sequences of 3 frames (the second one held out for validation) and,
+    with ``fit``, their fitted lattices."""
+    from dataclasses import replace as dc_replace
+
+    from physface.inversion import InversionConfig, fit_lattice
+
+    out = []
+    for d in identities:
+        lattice = None
+        if fit:
+            W = d.embedding["face"].matrix(d.hexmesh.hexes, d.hexmesh.n_nodes)
+            bones = BoneAttachment.from_embedding(d.hexmesh, d.embedding)
+            lattice = fit_lattice(d.hexmesh, W, bones, d.frames_face, d.frames_jaw, cfg=InversionConfig())["x"]
+        out.append(dc_replace(d, sequence=np.repeat([0, 1], 3), lattice_fit=lattice))
+    return out
+
+
+def test_validation_split_holds_out_the_last_sequences():
+    from physface.train import split_frames
+
+    seq = np.array([4, 4, 1, 1, 7, 7, 7])  # labels in order of appearance, not sorted
+    train, val = split_frames(seq, 7, 1)
+    assert train.tolist() == [0, 1, 2, 3] and val.tolist() == [4, 5, 6]
+    train, val = split_frames(seq, 7, 2)
+    assert train.tolist() == [0, 1] and val.tolist() == [2, 3, 4, 5, 6]
+    assert split_frames(None, 5, 0)[0].tolist() == [0, 1, 2, 3, 4]
+    with pytest.raises(ValueError, match="1 performance sequence"):
+        split_frames(None, 5, 1, "id9")
+
+
+def test_training_never_simulates_a_validation_frame(identities):
+    """Steps draw training frames only: the warm-start cache of the held-out frames stays at rest until a
+    validation simulates them."""
+    tr = Trainer(_with_sequences(identities), _config(val_sequences=1))
+    for _ in range(4):
+        tr.train_step()
+    for p in tr.ids:
+        assert torch.equal(p.cache[p.val_idx], p.sim.rest.expand(len(p.val_idx), -1, -1))
+        assert not torch.equal(p.cache[p.train_idx], p.sim.rest.expand(len(p.train_idx), -1, -1))
+    v = tr.validate()
+    assert set(v) == {"val", "val_a", "val_b"} and v["val"] == pytest.approx((v["val_a"] + v["val_b"]) / 2)
+
+
+def test_early_stop_keeps_the_best_model_and_divergence_names_the_step(identities):
+    from physface.train import TrainingDiverged
+
+    tr = Trainer(_with_sequences(identities), _config(val_sequences=1, patience=2, min_improvement=0.01))
+    assert tr.after_validation(1.0) and tr.best["val"] == 1.0 and tr.stale == 0
+    tr.step = 5
+    assert not tr.after_validation(0.995)  # under the 1% gain: kept as the best, but patience runs
+    assert tr.best == {"step": 5, "val": 0.995, "model": tr.best["model"]} and tr.stale == 1 and tr.stopped is None
+    tr.after_validation(1.2)
+    assert tr.stale == 2 and "early stop at step 5" in tr.stopped
+    tr.step = 9
+    with pytest.raises(TrainingDiverged, match="at step 9"):
+        tr.after_validation(float("nan"))
+    with pytest.raises(TrainingDiverged, match="at step 9"):
+        tr.after_validation(10.0)  # more than 5x the best
+
+
+def test_physics_informed_start_regresses_onto_the_inverted_actuations(identities):
+    """The regression onto A* = S(F(fitted lattice)) (no simulation) lowers its loss, and the simulated faces of
+    the training frames come far closer to the capture than the untrained model's; the warm-start cache of
+    training frames is the fit."""
+    ids = _with_sequences(identities, fit=True)
+    tr = Trainer(ids, _config(val_sequences=1, fit_steps=60, fit_lr=1e-2, steps=0, fit_points=512, fit_frames=3))
+    p = tr.ids[0]
+    assert p.fit_target.shape == (3, p.X.shape[0], 6) and tr.total_steps == 60 and tr.fitting
+    assert torch.equal(p.cache[p.train_idx], torch.as_tensor(ids[0].lattice_fit[p.train_idx]))
+
+    def train_error():
+        with torch.no_grad():
+            fr = [torch.as_tensor(q.train_idx) for q in tr.ids]
+            return np.mean([float((tr.predict(k, f, warm=False)[0] - q.target[f]).norm(dim=-1).mean())
+                            for k, (q, f) in enumerate(zip(tr.ids, fr))])  # fmt: skip
+
+    e0 = train_error()
+    losses = [tr.step_once()["fit"] for _ in range(60)]
+    assert not tr.fitting and np.mean(losses[-5:]) < 0.1 * np.mean(losses[:5]), losses
+    e1 = train_error()
+    assert e1 < 0.3 * e0, (e0, e1)
+    with pytest.raises(ValueError, match="fitted lattices"):
+        Trainer(_with_sequences(identities), _config(val_sequences=1, fit_steps=5))
+
+
+def test_a_checkpoint_of_other_inputs_is_not_resumed_and_more_steps_continue(identities, tmp_path):
+    """A finished run's checkpoint: the same run with the faces moved 5 mm starts afresh; the same inputs with
+    more steps continue from where it ended."""
+    from dataclasses import replace as dc_replace
+
+    from physface.train import run_training
+
+    def run(ids, cfg, name):
+        out = [tmp_path / f"{name}.{ext}" for ext in ("pt", "json", "log.json")]
+        return run_training(ids, cfg, "cpu", *out, checkpoint=tmp_path / "ckpt.pt", out_curve=tmp_path / "c.png")
+
+    ids = _with_sequences(identities)
+    first = run(ids, _config(steps=2, val_sequences=1, val_every=1), "first")
+    assert [r["phase"] for r in first.history] == ["train", "validation"] * 2
+    assert (tmp_path / "c.png").stat().st_size > 1000
+    moved = [dc_replace(d, frames_face=d.frames_face + 5.0) for d in ids]
+    fresh = run(moved, _config(steps=2, val_sequences=1, val_every=1), "moved")
+    assert [r["step"] for r in fresh.history if r["phase"] == "train"] == [0, 1]
+    more = run(moved, _config(steps=3, val_sequences=1, val_every=1), "more")
+    assert [r["step"] for r in more.history if r["phase"] == "train"] == [0, 1, 2]
+    meta = __import__("json").loads((tmp_path / "more.json").read_text())
+    assert meta["step"] == 3 and meta["best"]["step"] in (1, 2, 3) and meta["val_frames"] == {"a": 3, "b": 3}

@@ -48,6 +48,12 @@ class NetworkConfig:
     """Yang 2022: SIREN in every hidden layer and no tanh on the modulation code."""
     input_scale_mm: float = 100.0
     """Canonical coordinates are divided by this before N_A (so omega0 refers to a ~unit domain)."""
+    grid_resolution: int = 0
+    """A learned feature grid of this many cells per axis over the canonical box of the training identities,
+    sampled trilinearly at every query and added to the first hidden layer of N_A (fine spatial detail that the
+    MLP alone does not resolve); 0: no grid (the paper's network)."""
+    grid_features: int = 8
+    """Features per grid cell."""
 
     @classmethod
     def from_dict(cls, d: dict | None) -> NetworkConfig:
@@ -107,6 +113,13 @@ class ActuationNetwork(nn.Module):
         w, d = cfg.width, cfg.depth
         self.layers = nn.ModuleList([LipschitzLinear(in_dim if i == 0 else w, w, cfg.lipschitz) for i in range(d)])
         self.out = LipschitzLinear(w, 6, cfg.lipschitz)
+        if cfg.grid_resolution:
+            r, c = cfg.grid_resolution, cfg.grid_features
+            self.grid = nn.Parameter(torch.zeros(1, c, r, r, r))
+            self.grid_in = LipschitzLinear(c, w, cfg.lipschitz)
+            # the grid's box (canonical mm): set from the training identities' query points (set_grid_box)
+            self.register_buffer("grid_center", torch.zeros(3))
+            self.register_buffer("grid_half", torch.ones(()))
         with torch.no_grad():  # SIREN initialization (Sitzmann et al. 2020)
             for i, layer in enumerate(self.layers):
                 if i == 0:
@@ -119,6 +132,19 @@ class ActuationNetwork(nn.Module):
             self.out.weight.mul_(1e-2)  # start close to A = I
             self.out.bias.zero_()
 
+    @torch.no_grad()
+    def set_grid_box(self, X: torch.Tensor, margin: float = 0.05) -> None:
+        """Fit the feature grid's cube to canonical points X (n,3) [mm], with a relative margin."""
+        lo, hi = X.amin(0), X.amax(0)
+        self.grid_center.copy_(0.5 * (lo + hi))
+        self.grid_half.copy_(0.5 * (hi - lo).max() * (1.0 + margin))
+
+    def grid_features(self, X: torch.Tensor) -> torch.Tensor:
+        """Trilinear samples (..., grid_features) of the feature grid at canonical points X (..., 3) [mm]."""
+        u = ((X - self.grid_center) / self.grid_half).reshape(1, 1, 1, -1, 3).to(self.grid.dtype)
+        g = F_.grid_sample(self.grid, u, mode="bilinear", padding_mode="border", align_corners=True)
+        return g.reshape(self.cfg.grid_features, -1).T.reshape(*X.shape[:-1], self.cfg.grid_features)
+
     def forward(self, X: torch.Tensor, m: torch.Tensor) -> torch.Tensor:
         cfg = self.cfg
         h = X / cfg.input_scale_mm
@@ -126,6 +152,8 @@ class ActuationNetwork(nn.Module):
         for i, layer in enumerate(self.layers):
             pre = layer(h) + shifts[..., i, :]
             h = torch.sin(cfg.omega0 * pre) if (i == 0 or cfg.siren_everywhere) else F_.gelu(pre)
+            if i == 0 and cfg.grid_resolution:
+                h = h + self.grid_in(self.grid_features(X))
         return self.out(h)
 
 

@@ -24,8 +24,9 @@ import numpy as np
 import scipy.sparse as sp
 import torch
 
+from . import polar as pol
 from .config import build_config
-from .layer import LayerStats, simulate, simulate_contact
+from .layer import LayerStats, simulate, simulate_contact, sym_from6
 from .networks import ConstraintGenerator, NetworkConfig, jaw_to_identity
 from .polar import polar_rotation
 from .sim import ShapeTargetingSim, SimConfig
@@ -102,6 +103,11 @@ class TrainConfig:
     """Steps between validations during the regression (0: only when it ends)."""
     fit_lr: float = 3e-3
     """Adam learning rate at the start of the regression (cosine decay to lr_final)."""
+    fit_loss: str = "frobenius"
+    """Regression loss: ``frobenius`` (squared distance to A* at fit_points random Gauss points) or ``force`` (the
+    force imbalance ``f = div(R* (A - A*))`` the predicted actuation leaves at the fitted lattice, in the energy
+    norm ``f^T K^-1 f`` of the simulator's factored matrix, relative to that of A = I; every Gauss point of
+    fit_frames frames: blind to the stress errors that do not move the equilibrium)."""
     fit_frames: int = 8
     """Training frames per identity (every identity, every regression step)."""
     fit_points: int = 2048
@@ -138,6 +144,8 @@ class TrainConfig:
             raise ValueError("val_sequences, patience, fit_val_every >= 0 and val_frames, val_every >= 1 are required")
         if cfg.fit_steps < 0 or cfg.fit_frames < 1 or cfg.fit_points < 1:
             raise ValueError("fit_steps >= 0, fit_frames >= 1 and fit_points >= 1 are required")
+        if cfg.fit_loss not in ("frobenius", "force"):
+            raise ValueError(f"fit_loss must be frobenius or force, got {cfg.fit_loss!r}")
         if not 0 < cfg.fit_min_stretch < 1 < cfg.fit_max_stretch:
             raise ValueError("0 < fit_min_stretch < 1 < fit_max_stretch is required")
         NetworkConfig.from_dict(cfg.network)
@@ -310,6 +318,8 @@ class Trainer:
         self.optimizer = self._optimizer()
         self.rng = torch.Generator().manual_seed(cfg.seed)
         self.ids = [_Prepared(d, cfg, self.device) for d in identities]
+        if net.grid_resolution:
+            self.model.actuation.set_grid_box(torch.cat([p.X for p in self.ids]))
         self.step = 0
         self.history: list[dict] = []
         self.best, self.stale, self.stopped = None, 0, None
@@ -443,8 +453,14 @@ class Trainer:
         return time.perf_counter() - t1
 
     def step_once(self) -> dict:
-        """One optimizer step: a regression step of the physics-informed start, or an end-to-end step."""
-        return self.fit_step() if self.fitting else self.train_step()
+        """One optimizer step: a regression step of the physics-informed start, or an end-to-end step. The
+        end-to-end phase starts with a fresh Adam state: moments of the regression's gradients (another loss, of
+        another scale) would make its first steps far too long and undo the start."""
+        if self.fitting:
+            return self.fit_step()
+        if self.ids[0].fit_target is not None and self.step == self.cfg.fit_steps:
+            self.optimizer = self._optimizer()
+        return self.train_step()
 
     def fit_step(self) -> dict:
         """Supervised regression of the actuation network onto the inverted actuations A* (no simulation): every
@@ -458,13 +474,16 @@ class Trainer:
         total = 0.0
         for k, p in enumerate(self.ids):
             loc = torch.randint(0, len(p.train_idx), (min(cfg.fit_frames, len(p.train_idx)),), generator=self.rng)
-            pts = torch.randint(0, p.X.shape[0], (min(cfg.fit_points, p.X.shape[0]),), generator=self.rng)
             b = p.weights[torch.as_tensor(p.train_idx)[loc]]
             m = self.model.modulation_code(self.model.code(b, self.model.style_codes[k].expand(len(b), -1)))
-            a = self.model.actuation(p.X[pts].expand(len(b), -1, -1), m[:, None].expand(-1, len(pts), -1))
-            L = (((a - p.fit_target[loc][:, pts]) ** 2) * wts).sum(-1).mean()
-            (L / len(self.ids)).backward()
-            total += float(L.detach()) / len(self.ids)
+            if cfg.fit_loss == "force":
+                value, surrogate = self._force_residual(k, loc, m)
+            else:
+                pts = torch.randint(0, p.X.shape[0], (min(cfg.fit_points, p.X.shape[0]),), generator=self.rng)
+                a = self.model.actuation(p.X[pts].expand(len(b), -1, -1), m[:, None].expand(-1, len(pts), -1))
+                value = surrogate = (((a - p.fit_target[loc][:, pts]) ** 2) * wts).sum(-1).mean()
+            (surrogate / len(self.ids)).backward()
+            total += float(value.detach()) / len(self.ids)
         terms = {"fit": total}
         t_jaw = self._jaw_and_lipschitz(terms)
         self.optimizer.step()
@@ -473,6 +492,37 @@ class Trainer:
                   "seconds": time.perf_counter() - t0}  # fmt: skip
         self.history.append(record)
         return record
+
+    def _force_residual(self, k: int, loc: torch.Tensor, m: torch.Tensor):
+        """(value, surrogate) of the ``force`` regression loss of identity k's training frames ``loc`` (indices into
+        its train_idx) for modulation codes m: value = mean over frames of f^T K^-1 f / f0^T K^-1 f0 with
+        f = div(R* (A - A*)) at the fitted lattice (R* = polar(F(x_t)) held fixed) and f0 that of A = I; the
+        surrogate has the value's gradient (2 (df/dA)^T K^-1 f) from one solve with the factored K."""
+        p = self.ids[k]
+        sim, T = p.sim, len(loc)
+        x = torch.as_tensor(p.data.lattice_fit[p.train_idx[loc.numpy()]], dtype=torch.float64, device=self.device)
+        F = sim.deformation_gradient(x)  # (3,3,T,H,8)
+        R, _ = polar_rotation(F, tol=1e-8)
+        eye = torch.eye(3, dtype=torch.float64, device=self.device)
+        Astar = eye + sym_from6(p.fit_target[loc].double())  # canonical (T,n,3,3)
+        Ac = self.model.actuation_field(p.X, m).double()
+        dA = Ac - Astar
+        if p.R is not None:
+            Rw = p.R.double()
+            dA = Rw.transpose(1, 2)[None] @ dA @ Rw[None]
+            Astar = Rw.transpose(1, 2)[None] @ Astar @ Rw[None]
+
+        def comp(M):  # (T,n,3,3) -> the simulator's component layout (3,3,T,H,8)
+            return M.reshape(T, sim.H, 8, 3, 3).permute(3, 4, 0, 1, 2)
+
+        f = sim.divergence(torch.einsum("ik...,kj...->ij...", R, comp(dA)))[:, sim.free]
+        f0 = sim.divergence(pol.matmul(R, comp(eye - Astar)))[:, sim.free]
+        with torch.no_grad():
+            y, y0 = sim._solve(f.detach()), sim._solve(f0)
+            ref = (f0 * y0).flatten(1).sum(1).clamp_min(1e-30)
+        value = ((f.detach() * y).flatten(1).sum(1) / ref).mean()
+        surrogate = (2.0 * (f * y).flatten(1).sum(1) / ref).mean()
+        return value, surrogate
 
     @torch.no_grad()
     def validate(self, frames_per_identity: int | None = None) -> dict:
@@ -742,6 +792,9 @@ def run_training(data: list[IdentityData], cfg: TrainConfig, device, out_model, 
 
     from .io import InputError, atomic_path
 
+    if init_model is not None and cfg.fit_steps and cfg.switches["physics"]:
+        raise ValueError(f"fit_steps = {cfg.fit_steps}: a training from a trained model (--init-model) starts "
+                         "end to end; set fit_steps to 0")  # fmt: skip
     trainer = Trainer(data, cfg, device=device)
     if init_model is not None:
         meta = json.loads(Path(init_meta).read_text())

@@ -116,7 +116,8 @@ def finetune_json(model):
     tune = dict(config.get("finetune_contact", {}))
     if tune.get("contact") is None:
         tune["contact"] = config["infer"].get("contact") or {}
-    cfg = {**variant_settings(model.partition("-")[0]), **tune}
+    # it starts from the trained model: no physics-informed regression
+    cfg = {**variant_settings(model.partition("-")[0]), **tune, "fit_steps": 0}
     return json.dumps(cfg, sort_keys=True, separators=(",", ":"))
 
 

@@ -648,6 +648,10 @@ properties:
         type: number
         exclusiveMinimum: 0
         default: 3.0e-3
+      fit_loss:
+        description: Regression loss - frobenius (squared distance to A* at fit_points random Gauss points) or force (the force imbalance the predicted actuation leaves at the fitted lattice, f = div(R* (A - A*)), in the energy norm f^T K^-1 f of the factored simulator matrix relative to that of A = I, over every Gauss point of fit_frames frames).
+        enum: [frobenius, force]
+        default: frobenius
       fit_frames:
         description: Training frames per identity in each regression step (every identity, every step).
         type: integer
@@ -700,6 +704,8 @@ properties:
           depth: {description: "Hidden layers of N_A (the first one SIREN).", type: integer, minimum: 1, default: 4}
           omega0: {description: "SIREN frequency of the first layer.", type: number, exclusiveMinimum: 0, default: 30.0}
           input_scale_mm: {description: "Canonical coordinates are divided by this before N_A [mm].", type: number, exclusiveMinimum: 0, default: 100.0}
+          grid_resolution: {description: "Cells per axis of a learned feature grid over the canonical box, sampled trilinearly and added to N_A's first hidden layer (0 - none, the paper's network).", type: integer, minimum: 0, default: 0}
+          grid_features: {description: "Features per grid cell.", type: integer, minimum: 1, default: 8}
       simulate:
         description: Simulator settings while training (SimConfig fields, as the simulate section).
         $ref: "#/properties/simulate"

@@ -97,6 +97,9 @@ def command(identities, hexmesh, embedding, capture, meta, weights, mapping, map
         raise click.BadParameter(str(exc), param_hint="--config") from exc
     if (init_model is None) != (init_meta is None):
         raise click.BadParameter("give both or neither", param_hint="--init-model/--init-meta")
+    if init_model is not None and cfg.fit_steps and cfg.switches["physics"]:
+        raise click.BadParameter("a training from a trained model starts end to end: set fit_steps to 0",
+                                 param_hint="--config")  # fmt: skip
     if lattice_fit:
         check_per_identity(identities, lattice_fit=lattice_fit)
     elif cfg.fit_steps and cfg.switches["physics"]:
