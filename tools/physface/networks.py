@@ -54,6 +54,10 @@ class NetworkConfig:
     MLP alone does not resolve); 0: no grid (the paper's network)."""
     grid_features: int = 8
     """Features per grid cell."""
+    expression_heads: bool = False
+    """N_A outputs K + 1 actuation fields (6 numbers each) mixed by the blendweights, ``a = a_0 + sum_k b_k a_k``,
+    all from the one modulated network (style and expression still reach every field through m): the field is
+    linear in b where the data say so, as a blendshape rig is; False: one field (the paper's network)."""
 
     @classmethod
     def from_dict(cls, d: dict | None) -> NetworkConfig:
@@ -112,7 +116,8 @@ class ActuationNetwork(nn.Module):
         self.cfg = cfg
         w, d = cfg.width, cfg.depth
         self.layers = nn.ModuleList([LipschitzLinear(in_dim if i == 0 else w, w, cfg.lipschitz) for i in range(d)])
-        self.out = LipschitzLinear(w, 6, cfg.lipschitz)
+        self.n_fields = 1 + (cfg.n_expressions if cfg.expression_heads else 0)
+        self.out = LipschitzLinear(w, 6 * self.n_fields, cfg.lipschitz)
         if cfg.grid_resolution:
             r, c = cfg.grid_resolution, cfg.grid_features
             self.grid = nn.Parameter(torch.zeros(1, c, r, r, r))
@@ -145,7 +150,18 @@ class ActuationNetwork(nn.Module):
         g = F_.grid_sample(self.grid, u, mode="bilinear", padding_mode="border", align_corners=True)
         return g.reshape(self.cfg.grid_features, -1).T.reshape(*X.shape[:-1], self.cfg.grid_features)
 
-    def forward(self, X: torch.Tensor, m: torch.Tensor) -> torch.Tensor:
+    def forward(self, X: torch.Tensor, m: torch.Tensor, b: torch.Tensor | None = None) -> torch.Tensor:
+        """a (..., 6) at points X (..., 3) [mm] for shifts m (..., depth*width); with expression heads the
+        blendweights b (..., K) (broadcast like m) mix the K + 1 fields."""
+        out = self._trunk(X, m)
+        if self.n_fields == 1:
+            return out
+        if b is None:
+            raise ValueError("expression_heads: N_A needs the blendweights b")
+        out = out.reshape(*out.shape[:-1], self.n_fields, 6)
+        return out[..., 0, :] + (b.to(out.dtype).unsqueeze(-1) * out[..., 1:, :]).sum(-2)
+
+    def _trunk(self, X: torch.Tensor, m: torch.Tensor) -> torch.Tensor:
         cfg = self.cfg
         h = X / cfg.input_scale_mm
         shifts = m.reshape(*m.shape[:-1], cfg.depth, cfg.width)
@@ -196,12 +212,17 @@ class ConstraintGenerator(nn.Module):
         m = self.modulation(z)
         return m if self.cfg.siren_everywhere else torch.tanh(m)
 
-    def actuation_field(self, X: torch.Tensor, m: torch.Tensor) -> torch.Tensor:
-        """Symmetric A (T,n,3,3) at canonical points X (n,3) or (T,n,3) for modulation codes m (T,M)."""
+    def actuation_field(self, X: torch.Tensor, m: torch.Tensor, b: torch.Tensor | None = None) -> torch.Tensor:
+        """Symmetric A (T,n,3,3) at canonical points X (n,3) or (T,n,3) for modulation codes m (T,M) (and the
+        blendweights b (T,K) with expression heads)."""
+        return torch.eye(3, device=m.device) + sym_from6(self.field(X, m, b))
+
+    def field(self, X: torch.Tensor, m: torch.Tensor, b: torch.Tensor | None = None) -> torch.Tensor:
+        """N_A's raw output (T,n,6) at canonical points X (n,3) or (T,n,3) for codes m (T,M), blendweights b (T,K)."""
         if X.dim() == 2:
             X = X.expand(m.shape[0], -1, -1)
-        a = self.actuation(X, m[:, None, :].expand(-1, X.shape[1], -1))
-        return torch.eye(3, dtype=a.dtype, device=a.device) + sym_from6(a)
+        n = X.shape[1]
+        return self.actuation(X, m[:, None, :].expand(-1, n, -1), None if b is None else b[:, None].expand(-1, n, -1))
 
     def jaw_transform(self, z: torch.Tensor) -> torch.Tensor:
         """(T,4,4) rigid transform in the canonical jaw frame."""

@@ -348,12 +348,12 @@ class Trainer:
         m = self.model.modulation_code(z)
         jaw = jaw_to_identity(self.model.jaw_transform(z), p.jaw_frame)
         if p.sim is None:  # displacement variant
-            d = self.model.actuation(p.X.expand(len(b), -1, -1), m[:, None].expand(-1, p.X.shape[0], -1))[..., :3]
+            d = self.model.field(p.X, m, b)[..., :3]
             d = d * self.cfg.displacement_scale_mm
             if p.R is not None:
                 d = torch.einsum("nji,tnj->tni", p.R, d)
             return d.double(), None, jaw, None
-        Ac = self.model.actuation_field(p.X, m)  # (T,n,3,3) canonical
+        Ac = self.model.actuation_field(p.X, m, b)  # (T,n,3,3) canonical
         A = Ac if p.R is None else p.R.transpose(1, 2)[None] @ Ac @ p.R[None]
         if actuation_mask is not None:
             s_ = actuation_mask.to(A.dtype)[None, :, None, None]
@@ -477,10 +477,10 @@ class Trainer:
             b = p.weights[torch.as_tensor(p.train_idx)[loc]]
             m = self.model.modulation_code(self.model.code(b, self.model.style_codes[k].expand(len(b), -1)))
             if cfg.fit_loss == "force":
-                value, surrogate = self._force_residual(k, loc, m)
+                value, surrogate = self._force_residual(k, loc, m, b)
             else:
                 pts = torch.randint(0, p.X.shape[0], (min(cfg.fit_points, p.X.shape[0]),), generator=self.rng)
-                a = self.model.actuation(p.X[pts].expand(len(b), -1, -1), m[:, None].expand(-1, len(pts), -1))
+                a = self.model.field(p.X[pts], m, b)
                 value = surrogate = (((a - p.fit_target[loc][:, pts]) ** 2) * wts).sum(-1).mean()
             (surrogate / len(self.ids)).backward()
             total += float(value.detach()) / len(self.ids)
@@ -493,7 +493,7 @@ class Trainer:
         self.history.append(record)
         return record
 
-    def _force_residual(self, k: int, loc: torch.Tensor, m: torch.Tensor):
+    def _force_residual(self, k: int, loc: torch.Tensor, m: torch.Tensor, b: torch.Tensor):
         """(value, surrogate) of the ``force`` regression loss of identity k's training frames ``loc`` (indices into
         its train_idx) for modulation codes m: value = mean over frames of f^T K^-1 f / f0^T K^-1 f0 with
         f = div(R* (A - A*)) at the fitted lattice (R* = polar(F(x_t)) held fixed) and f0 that of A = I; the
@@ -505,7 +505,7 @@ class Trainer:
         R, _ = polar_rotation(F, tol=1e-8)
         eye = torch.eye(3, dtype=torch.float64, device=self.device)
         Astar = eye + sym_from6(p.fit_target[loc].double())  # canonical (T,n,3,3)
-        Ac = self.model.actuation_field(p.X, m).double()
+        Ac = self.model.actuation_field(p.X, m, b).double()
         dA = Ac - Astar
         if p.R is not None:
             Rw = p.R.double()

@@ -706,6 +706,7 @@ properties:
           input_scale_mm: {description: "Canonical coordinates are divided by this before N_A [mm].", type: number, exclusiveMinimum: 0, default: 100.0}
           grid_resolution: {description: "Cells per axis of a learned feature grid over the canonical box, sampled trilinearly and added to N_A's first hidden layer (0 - none, the paper's network).", type: integer, minimum: 0, default: 0}
           grid_features: {description: "Features per grid cell.", type: integer, minimum: 1, default: 8}
+          expression_heads: {description: "N_A outputs K + 1 actuation fields mixed by the blendweights, a = a_0 + sum_k b_k a_k, all from the one modulated network (false - one field, the paper's network).", type: boolean, default: false}
       simulate:
         description: Simulator settings while training (SimConfig fields, as the simulate section).
         $ref: "#/properties/simulate"
