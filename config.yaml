@@ -8,7 +8,8 @@ experiments:
   table1: [N, CS, CSL, CSW, CSWL, displacement, single, yang2022]  # `snakemake table1`
   single_identities: [id0, id1, id2]  # identities with their own single-identity models (single, yang2022)
   variant_settings:               # train_actuation keys of one variant over the section's
-    yang2022: {lr: 1.0e-3}        # SIREN in every layer: at 3e-3 its loss stalls near 1.6 mm (0.7 mm at 1e-3)
+    displacement: {steps: 1500, lr: 3.0e-3, val_every: 100}  # no physics: validation 0.99 mm at step 200, 0.73 at 1600
+    yang2022: {lr: 1.0e-4}        # SIREN in every layer: a third of the others' lr, the ratio that trained it best at 300 steps before
   cross_identity: [CSWL, N]       # models scored on style transfer / retargeting against the synthetic truth
   infer:                          # inference examples per training identity (results/{identity}/infer/{task})
     model: CSWL                   # the trained model that drives them
@@ -107,8 +108,8 @@ fit_lattice:                      # per training frame the lattice that meets th
   backend: auto                   # sparse Cholesky backend
 
 train_actuation:
-  steps: 300                      # optimizer steps
-  lr: 3.0e-3                      # Adam learning rate at the start (cosine decay)
+  steps: 120                      # end-to-end steps at most (after the regression; the early stop may end sooner)
+  lr: 3.0e-4                      # Adam learning rate of the end-to-end steps at their start (cosine decay)
   lr_final: 1.0e-4                # learning rate at the last step
   lr_lipschitz_scale: 1.0         # learning rate of the Lipschitz bounds c_i relative to the rest
   identities_per_step: 2          # identities in one step's batch
@@ -120,6 +121,19 @@ train_actuation:
   jaw_frames: 64                  # frames of every identity in the jaw term each step (no simulation needed)
   jaw_points: 512                 # mandible points in the jaw term
   act_samples: 2048               # Gauss points per frame in the actuation regularizer
+  val_sequences: 1                # validation: the last sequence of every identity's training capture (held out)
+  val_frames: 10                  # validation frames simulated per identity (evenly strided)
+  val_every: 20                   # steps between validations
+  patience: 3                     # early stop after this many validations without a 0.5% gain (best model kept)
+  min_improvement: 0.005          # relative gain that counts as a new best
+  fit_steps: 600                  # physics-informed start: regression onto A* = S(F) of the fitted lattices
+  fit_val_every: 0                # validations during the regression (0: at its end only)
+  fit_lr: 3.0e-3                  # learning rate of the regression at its start (cosine decay)
+  fit_loss: frobenius             # regression loss (force: one frame reproduced to 0.303 mm vs 0.309, 5x the cost)
+  fit_frames: 8                   # training frames per identity and regression step
+  fit_points: 2048                # Gauss points per identity and regression step
+  fit_min_stretch: 0.2            # clamp of the principal stretches of A*
+  fit_max_stretch: 5.0
   displacement_scale_mm: 10.0     # displacement variant: output scale [mm]
   checkpoint_every: 50            # steps between checkpoints
   log_every: 10                   # steps between loss lines
@@ -130,6 +144,9 @@ train_actuation:
     depth: 4
     omega0: 30.0
     input_scale_mm: 100.0
+    grid_resolution: 0            # learned canonical feature grid (48: validation 0.818 vs 0.843 mm after 300 fit steps)
+    grid_features: 8
+    expression_heads: true        # K + 1 fields mixed by the blendweights (validation 0.771 vs 0.877 mm, 600 fit steps)
   simulate:                       # simulator settings while training (SimConfig)
     rtol: 1.0e-5
     adjoint_rtol: 1.0e-5

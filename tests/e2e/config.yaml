@@ -3,6 +3,8 @@
 experiments:
   variants: [CSWL]
   single_identities: [id0]
+  variant_settings:
+    displacement: {steps: 3, val_every: 2}
 
 synth:
   identities: {train: [id0, id1, id2], heldout: [id3]}
@@ -31,6 +33,11 @@ train_actuation:
   frames_per_identity: 2
   checkpoint_every: 2
   log_every: 1
+  fit_steps: 4
+  fit_frames: 2
+  fit_points: 256
+  val_frames: 2
+  val_every: 2
   network: {style_dim: 4, code_width: 16, width: 32, depth: 2}
 
 finetune_contact:

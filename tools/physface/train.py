@@ -460,6 +460,7 @@ class Trainer:
             return self.fit_step()
         if self.ids[0].fit_target is not None and self.step == self.cfg.fit_steps:
             self.optimizer = self._optimizer()
+            self.stale = 0  # the early stop counts end-to-end validations only
         return self.train_step()
 
     def fit_step(self) -> dict:
