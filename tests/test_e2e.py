@@ -89,8 +89,18 @@ def test_inference_examples_are_intersection_free_with_ipc_and_show_each_effect(
 
 
 def test_training_logs_and_a_rerun_has_nothing_to_do(run):
-    log = json.loads((run / "results/all/train_actuation/CSWL/train_log.json").read_text())
-    assert len(log) == 3 and all(r["pd_iterations"] > 0 for r in log)
+    folder = run / "results/all/train_actuation/CSWL"
+    log = json.loads((folder / "train_log.json").read_text())
+    phases = [r["phase"] for r in log]
+    assert phases.count("fit") == 4 and phases.count("train") == 3  # the regression, then end to end
+    assert all(r["pd_iterations"] > 0 for r in log if r["phase"] == "train")
+    val = [r for r in log if r["phase"] == "validation"]
+    assert [r["step"] for r in val] == [4, 6, 7] and all(0 < r["val"] < 20 for r in val)
+    meta = json.loads((folder / "model.json").read_text())
+    assert meta["best"]["val_mm"] == min(r["val"] for r in val) and meta["val_frames"]["id0"] == 10
+    assert (folder / "train_curve.png").stat().st_size > 1000
+    fit = json.loads((run / "results/id0/fit_lattice/report.json").read_text())
+    assert fit["n_frames"] == 30 and 0 < fit["face_error_mm"] < 1.0
     proc = subprocess.run([SNAKEMAKE, "--snakefile", str(ROOT / "Snakefile"), "--configfile",
                            str(ROOT / "tests/e2e/config.yaml"), "--directory", str(run), "-n", "all", "table1"],
                           capture_output=True, text=True)  # fmt: skip

@@ -32,7 +32,7 @@ def load_model(model_path, meta_path, identities: list[IdentityData], device="cp
     if names != meta["identities"]:
         raise InputError(meta_path, f"model trained on {meta['identities']}, evaluation given {names}")
     cfg = TrainConfig.from_dict(meta["config"])
-    tr = Trainer(identities, replace(cfg, steps=0, contact=None), device=device)  # evaluated without contact
+    tr = Trainer(identities, cfg.for_evaluation(), device=device)
     try:
         tr.model.load_state_dict(torch.load(model_path, map_location=tr.device, weights_only=True))
     except Exception as exc:
@@ -149,7 +149,7 @@ def cross_identity(trainer: Trainer, trained_on: list[str], identities: dict, tr
 def test_identity(train_data: IdentityData, test_capture: dict, test_weights: np.ndarray) -> IdentityData:
     """The same identity with its test frames in place of the training frames."""
     return replace(train_data, frames_face=test_capture["face"], frames_jaw=test_capture["mandible"],
-                   weights=test_weights)  # fmt: skip
+                   weights=test_weights, sequence=test_capture.get("sequence"), lattice_fit=None)  # fmt: skip
 
 
 def evaluate_model(name: str, model_path, meta_path, identities: dict, device="cpu", truth: dict | None = None,

@@ -162,6 +162,11 @@ class TrainConfig:
     def switches(self) -> dict:
         return VARIANTS[self.variant]
 
+    def for_evaluation(self) -> TrainConfig:
+        """These settings for a trained model driven on other frames: no steps, no regression start, no validation
+        split, no contact (inference brings its own)."""
+        return replace(self, steps=0, fit_steps=0, val_sequences=0, contact=None)
+
 
 @dataclass
 class IdentityData:
@@ -593,7 +598,7 @@ class Trainer:
         from .io import InputError
 
         meta = json.loads(Path(meta_path).read_text())
-        cfg = replace(TrainConfig.from_dict(meta["config"]), steps=0, contact=None)  # contact is infer's own
+        cfg = TrainConfig.from_dict(meta["config"]).for_evaluation()
         self = cls.__new__(cls)
         self.cfg, self.device = cfg, torch.device(device)
         self.net_config = NetworkConfig.from_dict(meta["network"])
