@@ -327,7 +327,13 @@ class Trainer:
             self.model.actuation.set_grid_box(torch.cat([p.X for p in self.ids]))
         self.step = 0
         self.history: list[dict] = []
-        self.best, self.stale, self.stopped = None, 0, None
+        self._reset_progress()
+
+    def _reset_progress(self) -> None:
+        self.best: dict | None = None  # {"step", "val", "model": state_dict} of the best validation so far
+        self.stale = 0  # validations in a row without a new best
+        self.stopped: str | None = None  # why training ended before total_steps (early stop), or None
+        self.init_digest: str | None = None  # digest of the model a fine-tuning starts from
 
     def _optimizer(self) -> torch.optim.Adam:
         """Adam over the generator; the Lipschitz bounds c_i in their own group (``lr_lipschitz_scale``)."""
@@ -614,6 +620,7 @@ class Trainer:
         self.rng = torch.Generator().manual_seed(cfg.seed)
         self.ids = [_Prepared(target, cfg, self.device)]
         self.step, self.history, self.optimizer = 0, [], None
+        self._reset_progress()
         return self
 
     def style_code(self, blend: dict[str, float]) -> torch.Tensor:
@@ -640,8 +647,6 @@ class Trainer:
                            "inputs": [content_digest(p.data) for p in self.ids], "init": self.init_digest},
                           sort_keys=True, default=str)  # fmt: skip
 
-    init_digest: str | None = None  # digest of the model a fine-tuning starts from
-
     def state(self) -> dict:
         return {"step": self.step, "model": self.model.state_dict(), "optimizer": self.optimizer.state_dict(),
                 "fingerprint": self.fingerprint(),
@@ -665,10 +670,6 @@ class Trainer:
         self.best, self.stale, self.stopped = st["best"], int(st["stale"]), st["stopped"]
 
     # ------------------------------------------------------------------ validation and early stop
-    best: dict | None = None  # {"step", "val", "model": state_dict} of the best validation so far
-    stale: int = 0  # validations in a row without a new best
-    stopped: str | None = None  # why training ended before total_steps (early stop), or None
-
     def validation_due(self, was_fitting: bool) -> bool:
         """Whether a validation follows the step just taken (``was_fitting``: it was a regression step)."""
         every = self.cfg.fit_val_every if was_fitting else self.cfg.val_every
