@@ -85,8 +85,9 @@ def fit_lattice(mesh: HexMesh, W_face: sp.spmatrix, bones: BoneAttachment | None
                          f" got {faces.shape}")  # fmt: skip
     if jaws.shape != (T, 4, 4):
         raise ValueError(f"jaws must be ({T},4,4), got {jaws.shape}")
+    W_face = sp.csr_matrix(W_face)
     sf, sb = math.sqrt(cfg.face_weight), math.sqrt(cfg.bone_weight)
-    blocks = [sf * sp.csr_matrix(W_face)] + ([] if bones is None else [sb * bones.W])
+    blocks = [sf * W_face] + ([] if bones is None else [sb * bones.W])
     sim = ShapeTargetingSim(mesh, SimConfig(mu=mu, attachment_weight=1.0, rtol=cfg.rtol, max_iter=cfg.max_iter,
                                             anderson=cfg.anderson, backend=cfg.backend),
                             attachment=sp.vstack(blocks).tocsr())  # fmt: skip
@@ -108,7 +109,6 @@ def fit_lattice(mesh: HexMesh, W_face: sp.spmatrix, bones: BoneAttachment | None
         x[idx] = xs.numpy()
         iterations[idx] = info.iterations
         prev = (seq[idx[-1]], x[idx[-1]])
-    W_face = sp.csr_matrix(W_face)
     emb_face = np.stack([W_face @ xt for xt in x])
     face_err = np.linalg.norm(emb_face - faces, axis=-1).mean(1)
     bone_err = np.zeros(T)
