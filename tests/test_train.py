@@ -244,7 +244,9 @@ def test_a_checkpoint_of_other_inputs_is_not_resumed_and_more_steps_continue(ide
 
     ids = _with_sequences(identities)
     first = run(ids, _config(steps=2, val_sequences=1, val_every=1), "first")
-    assert [r["phase"] for r in first.history] == ["train", "validation"] * 2
+    # an end-to-end start is validated before its first step
+    assert [r["phase"] for r in first.history] == ["validation"] + ["train", "validation"] * 2
+    assert first.history[0]["step"] == 0
     assert (tmp_path / "c.png").stat().st_size > 1000
     moved = [dc_replace(d, frames_face=d.frames_face + 5.0) for d in ids]
     fresh = run(moved, _config(steps=2, val_sequences=1, val_every=1), "moved")
@@ -252,4 +254,97 @@ def test_a_checkpoint_of_other_inputs_is_not_resumed_and_more_steps_continue(ide
     more = run(moved, _config(steps=3, val_sequences=1, val_every=1), "moved")
     assert [r["step"] for r in more.history if r["phase"] == "train"] == [0, 1, 2]
     meta = __import__("json").loads((tmp_path / "moved.json").read_text())
-    assert meta["step"] == 3 and meta["best"]["step"] in (1, 2, 3) and meta["val_frames"] == {"a": 3, "b": 3}
+    assert meta["step"] == 3 and meta["best"]["step"] in (0, 1, 2, 3) and meta["val_frames"] == {"a": 3, "b": 3}
+
+
+def _with_expressions(identities):
+    """The identities with their two static expressions (b = e_1, e_2 simulated as the frames were)."""
+    from dataclasses import replace as dc_replace
+
+    out = []
+    for d in identities:
+        mesh = d.hexmesh
+        bones = BoneAttachment.from_embedding(mesh, d.embedding)
+        sim = ShapeTargetingSim(mesh, SimConfig(rtol=1e-8), attachment=bones.W)
+        S = torch.tensor(np.array([np.diag([0.15, -0.075, -0.075]), [[0, 0.1, 0], [0.1, 0, 0], [0, 0, 0]]]))
+        A = torch.linalg.matrix_exp(S)[:, None, None].expand(2, mesh.n_hexes, 8, 3, 3).contiguous()
+        x, _, _ = sim.forward(A, bones.targets(None, 2))
+        W = d.embedding["face"].matrix(mesh.hexes, mesh.n_nodes)
+        faces = np.stack([W @ xi for xi in x.numpy()])
+        jaws = np.broadcast_to(np.eye(4), (2, 4, 4)).copy()  # the fixture has no mandible: any jaw will do
+        c, s_ = np.cos(0.2), np.sin(0.2)
+        jaws[0, 1:3, 1:3] = [[c, -s_], [s_, c]]
+        jaws[1, :3, 3] = (0.0, 0.5, 1.0)
+        out.append(dc_replace(d, expressions=(faces, jaws)))
+    return out
+
+
+def test_expression_basis_reproduces_the_static_expressions(identities):
+    """With expression_basis and N_A's output zeroed, the model is the actuation rig: driven by b = e_k it
+    simulates the k-th static expression (to the lattice fit's error), and the actuation regularizer, which acts
+    on the network's part only, is exactly 0."""
+    ids = _with_expressions(identities)
+    tr = Trainer(ids, _config(expression_basis=True, variant="CS"))
+    with torch.no_grad():
+        tr.model.actuation.out.weight.zero_()
+        tr.model.actuation.out.bias.zero_()
+    for k, (p, d) in enumerate(zip(tr.ids, ids)):
+        assert p.basis.shape == (2, p.X.shape[0], 6)
+        faces = torch.as_tensor(d.expressions[0])
+        moved = (faces - p.neutral[None]).norm(dim=-1).mean(1)  # each expression's mean motion
+        with torch.no_grad():
+            face, _, _ = tr.predict(k, torch.arange(2), weights=torch.eye(2), warm=False)
+        err = (face - faces).norm(dim=-1).mean(1)
+        assert (err < 0.05 * moved).all(), (err, moved)
+        p.weights[:2] = torch.eye(2)
+        assert float(tr.losses(k, torch.arange(2))["actuation"].detach()) == pytest.approx(0.0, abs=1e-6)
+        with torch.no_grad():  # the jaw: N_B's output on the blend of the expressions' mandibles
+            tr.model.jaw[-1].weight.zero_()
+            tr.model.jaw[-1].bias.zero_()
+            jaw = tr.constraints(k, torch.eye(2))[2]
+        assert np.allclose(jaw.double().numpy(), d.expressions[1], atol=1e-6)
+    with pytest.raises(ValueError, match="static expressions"):
+        Trainer(identities, _config(expression_basis=True))
+
+
+def test_basis_mixing_and_style_bases(identities, tmp_path):
+    """basis_mixing: c = b + MLP_c(z) mixes the basis (a constant shift of c shows in the field); a training
+    style's bases saved with the model and read back give the same styled basis; resampling is exact on
+    coincident points and keeps a constant field."""
+    from physface.train import load_bases, resample_basis, save_bases
+
+    ids = _with_expressions(identities)
+    net = dict(width=32, depth=2, code_width=16, style_dim=4, omega0=3.0, basis_mixing=True)
+    tr = Trainer(ids, _config(expression_basis=True, variant="CS", network=net))
+    p = tr.ids[0]
+    with torch.no_grad():
+        tr.model.actuation.out.weight.zero_()
+        tr.model.actuation.out.bias.zero_()
+        tr.model.mixing[-1].weight.zero_()
+        tr.model.mixing[-1].bias.copy_(torch.tensor([0.5, 0.0]))
+        Ac = tr.constraints(0, torch.zeros(1, 2))[1]
+    from physface.layer import sym_from6
+
+    assert torch.allclose(Ac[0], torch.eye(3) + sym_from6(0.5 * p.basis[0]), atol=1e-6)
+    # own style: own basis; the other identity's style: its basis resampled at this one's points
+    B, J = tr.styled_basis(0, {"a": 1.0})
+    assert torch.equal(B, p.basis) and torch.equal(J, p.jaw_basis)
+    B, J = tr.styled_basis(0, {"b": 1.0})
+    q = tr.ids[1]
+    assert B.shape == p.basis.shape and torch.equal(J, q.jaw_basis)
+    assert torch.allclose(resample_basis(q.X, q.basis, q.X), q.basis)
+    const = torch.ones(2, len(q.X), 6)
+    assert torch.allclose(resample_basis(q.X, const, p.X), torch.ones(2, len(p.X), 6))
+    save_bases(tmp_path / "bases.npz", tr.style_bases())
+    stored = load_bases(tmp_path / "bases.npz", ["a", "b"], 2)
+    tr.stored_bases = stored
+    B2, J2 = tr.styled_basis(0, {"b": 1.0})
+    assert torch.allclose(B2, B, atol=1e-3 * float(B.abs().max())) and torch.allclose(J2, J)
+    with pytest.raises(ValueError, match="style"):
+        tr.styled_basis(0, {"c": 1.0})
+    from physface.io import InputError
+
+    with pytest.raises(InputError, match="trained on"):
+        load_bases(tmp_path / "bases.npz", ["a", "x"], 2)
+    with pytest.raises(ValueError, match="static expressions"):
+        Trainer(identities, _config(expression_basis=True))

@@ -108,7 +108,8 @@ def cross_identity(trainer: Trainer, trained_on: list[str], identities: dict, tr
     identities : name -> (IdentityData, test capture, weights dict); rigs : name -> (neutral (V,3),
     expressions (K,V,3)) for the linear-rig retargeting baseline (may be empty).
 
-    - transfer (target t, source s): t driven by its own projected test blendweights in s's learned style code;
+    - transfer (target t, source s): t driven by its own projected test blendweights in s's learned style code
+      (and s's actuation basis, resampled in canonical space, for a model with expression_basis);
       beside it the same model in t's own style and the capture of t itself (the style gap), both against the
       same truth.
     - retarget (t, s): t in its own style driven by s's projected test blendweights; beside it t's linear rig
@@ -130,7 +131,14 @@ def cross_identity(trainer: Trainer, trained_on: list[str], identities: dict, tr
                         continue
                     b = identities[target][2]["test_weights"][:T]
                     style = trainer.model.style_codes[trained_on.index(source)].detach()
-                    row["error_mm"] = float(vertex_errors(reconstruct(trainer, k, b, style=style), gt).mean())
+                    p = trainer.ids[k]  # with expression_basis the source's actuation and jaw bases go too
+                    own = p.basis, p.jaw_basis
+                    if p.basis is not None:
+                        p.basis, p.jaw_basis = trainer.styled_basis(k, {source: 1.0})
+                    try:
+                        row["error_mm"] = float(vertex_errors(reconstruct(trainer, k, b, style=style), gt).mean())
+                    finally:
+                        p.basis, p.jaw_basis = own
                     row["own_style_error_mm"] = float(vertex_errors(reconstruct(trainer, k, b), gt).mean())
                     row["style_gap_mm"] = float(vertex_errors(identities[target][1]["face"][:T], gt).mean())
                 else:

@@ -204,13 +204,14 @@ def scale_mandible(vertices: np.ndarray, scale: float, about: np.ndarray) -> np.
     return about + scale * (np.asarray(vertices) - about)
 
 
-def load_target(name, hexmesh, embedding, meta, mapping, mapping_meta, n_expressions: int):
-    """The identity to animate (its geometry, jaw frame, lip mask and mapping) as IdentityData + lip mask."""
+def load_target(name, hexmesh, embedding, meta, mapping, mapping_meta, n_expressions: int, expressions=None):
+    """The identity to animate (its geometry, jaw frame, lip mask, mapping and, given ``expressions``, its static
+    expressions) as IdentityData + lip mask."""
     from .embedding import Embedding
     from .io import InputError, load_npz
     from .lattice import HexMesh
     from .mapping import load_mapping
-    from .train import IdentityData
+    from .train import IdentityData, load_expressions
 
     mesh = HexMesh.from_npz(hexmesh)
     emb = Embedding.from_npz(embedding, n_hexes=mesh.n_hexes)
@@ -223,7 +224,8 @@ def load_target(name, hexmesh, embedding, meta, mapping, mapping_meta, n_express
     neutral = emb["face"].matrix(mesh.hexes, mesh.n_nodes) @ mesh.nodes
     data = IdentityData(name=name, hexmesh=mesh, embedding=emb, faces=emb.faces["face"], jaw_frame=m["jaw_frame"],
                         frames_face=neutral[None], frames_jaw=np.eye(4)[None], weights=np.zeros((1, n_expressions)),
-                        mapping=load_mapping(mapping, mapping_meta))  # fmt: skip
+                        mapping=load_mapping(mapping, mapping_meta),
+                        expressions=load_expressions(expressions, V, n_expressions))  # fmt: skip
     return data, m["lip_mask"].astype(bool), m
 
 

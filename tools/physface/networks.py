@@ -54,6 +54,11 @@ class NetworkConfig:
     MLP alone does not resolve); 0: no grid (the paper's network)."""
     grid_features: int = 8
     """Features per grid cell."""
+    basis_mixing: bool = False
+    """With an actuation basis (train_actuation.expression_basis): an MLP of the activation code z gives the
+    basis' mixing weights ``c = b + MLP_c(z)`` in place of the blendweights b (each expression's nonlinear,
+    style-dependent response and the expressions' interplay, in the span of the basis); N_A adds what lies
+    outside it. Without a basis it is unused."""
     expression_heads: bool = False
     """N_A outputs K + 1 actuation fields (6 numbers each) mixed by the blendweights, ``a = a_0 + sum_k b_k a_k``,
     all from the one modulated network (style and expression still reach every field through m): the field is
@@ -200,13 +205,21 @@ class ConstraintGenerator(nn.Module):
         self.modulation = _mlp([2 * c, 2 * c, cfg.depth * cfg.width], lip)
         self.actuation = ActuationNetwork(cfg)
         self.jaw = _mlp([2 * c, c, 6], lip)
+        self.mixing = _mlp([2 * c, 2 * c, cfg.n_expressions], lip) if cfg.basis_mixing else None
         with torch.no_grad():
+            if self.mixing is not None:  # start at c = b
+                self.mixing[-1].weight.mul_(1e-2)
+                self.mixing[-1].bias.zero_()
             self.jaw[-1].weight.mul_(1e-2)  # start close to the rest jaw (bound kept from the standard init)
             self.jaw[-1].bias.zero_()
 
     def code(self, b: torch.Tensor, style: torch.Tensor) -> torch.Tensor:
         """Activation code z (T, 2*code_width) from blendweights (T,K) and style codes (T,style_dim)."""
         return torch.cat([self.expression(b), self.style(style)], dim=-1)
+
+    def mixing_weights(self, z: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+        """The actuation basis' mixing weights (T,K): ``b + MLP_c(z)`` with basis_mixing, else b."""
+        return b if self.mixing is None else b + self.mixing(z)
 
     def modulation_code(self, z: torch.Tensor) -> torch.Tensor:
         m = self.modulation(z)
@@ -224,9 +237,12 @@ class ConstraintGenerator(nn.Module):
         n = X.shape[1]
         return self.actuation(X, m[:, None, :].expand(-1, n, -1), None if b is None else b[:, None].expand(-1, n, -1))
 
-    def jaw_transform(self, z: torch.Tensor) -> torch.Tensor:
-        """(T,4,4) rigid transform in the canonical jaw frame."""
+    def jaw_transform(self, z: torch.Tensor, offset: torch.Tensor | None = None) -> torch.Tensor:
+        """(T,4,4) rigid transform in the canonical jaw frame; ``offset`` (T,6) is added to N_B's output (axis-angle
+        rotation, translation) first (a linear jaw rig the network corrects)."""
         out = self.jaw(z)
+        if offset is not None:
+            out = out + offset.to(out)
         T = torch.zeros(*out.shape[:-1], 4, 4, dtype=out.dtype, device=out.device)
         T[..., :3, :3] = axis_angle_to_matrix(out[..., :3])
         T[..., :3, 3] = out[..., 3:]
@@ -238,7 +254,9 @@ class ConstraintGenerator(nn.Module):
         prod_i softplus(c_i) over its normalized layers (each product bounds that network's Lipschitz
         constant). 0 when the switch is off."""
         total = torch.zeros((), device=self.style_codes.device)
-        for net in (self.expression, self.style, self.modulation, self.actuation, self.jaw):
+        for net in (self.expression, self.style, self.modulation, self.actuation, self.jaw, self.mixing):
+            if net is None:
+                continue
             bounds = [m.bound() for m in net.modules() if isinstance(m, LipschitzLinear) and m.lipschitz]
             if bounds:
                 total = total + torch.stack(bounds).prod()

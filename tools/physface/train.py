@@ -116,6 +116,16 @@ class TrainConfig:
     """Lower clamp of the principal stretches of A*."""
     fit_max_stretch: float = 5.0
     """Upper clamp of the principal stretches of A*."""
+    expression_basis: bool = False
+    """The model starts from the identity's linear rig: for physics variants its actuation basis, blended linearly by
+    the blendweights (an actuation rig), and the network adds the rest: ``A = I + sym(sum_k b_k a*_k + N_A)`` in the
+    network's (canonical) frame, ``a*_k`` the 6-vector of ``A*_k - I`` inverted from the lattice fitted to the
+    identity's k-th static expression (physface.inversion, as fit-lattice fits frames). The network learns only
+    the nonlinear, style-dependent part the linear blend misses, and training starts at the rig's accuracy. Needs
+    every identity's expressions (capture/expressions.npz). The displacement variant adds the network's output to
+    the linear blendshape rig ``sum_k b_k (E_k - E_0)`` the same way. The jaw network N_B likewise adds its output
+    to the blend ``sum_k b_k xi_k`` of the expressions' mandible transforms (axis-angle, translation in the jaw
+    frame)."""
     displacement_scale_mm: float = 10.0
     """displacement variant: network output times this is the face displacement [mm]."""
     checkpoint_every: int = 50
@@ -184,6 +194,7 @@ class IdentityData:
     lip_mask: np.ndarray | None = None  # (V,) bool collision-prone face vertices (contact training)
     sequence: np.ndarray | None = None  # (T,) performance sequence of each frame (None: one sequence)
     lattice_fit: np.ndarray | None = None  # (T,N,3) fitted lattice per frame (physface fit-lattice) [mm]
+    expressions: tuple | None = None  # (face (K,V,3), mandible (K,4,4)): the static expressions [mm]
 
 
 def split_frames(sequence: np.ndarray | None, T: int, val_sequences: int, name: str = "") -> tuple:
@@ -267,6 +278,17 @@ class _Prepared:
             self.cache[self.train_idx] = torch.as_tensor(data.lattice_fit[self.train_idx], device=device)
             log.info("identity %s: inverted actuations of %d training frames (%d Gauss points clamped)", data.name,
                      len(self.train_idx), clamped)  # fmt: skip
+        self.basis = None  # (K,n,6) float32: the actuation basis a*_k (expression_basis), in the network's frame
+        self.jaw_basis = None  # (K,6) float32: the expressions' jaw transforms (axis-angle, translation; jaw frame)
+        if cfg.expression_basis:
+            self.jaw_basis = torch.as_tensor(jaw_twists(data), dtype=torch.float32, device=device)
+        if cfg.expression_basis and self.sim is not None:
+            self.basis = expression_basis(data, self.bones, self.R, cfg)
+        elif cfg.expression_basis:  # displacement variant: the expressions' face displacements (K,V,3)
+            if data.expressions is None:
+                raise ValueError(f"identity {data.name}: expression_basis needs its static expressions")
+            self.basis = torch.as_tensor(data.expressions[0], dtype=torch.float32, device=device) - \
+                self.neutral.to(torch.float32)[None]  # fmt: skip
         self.contact = self.contact_cache = None
         if cfg.contact is not None and self.sim is not None:
             from .contact import ContactConfig, ContactSolver
@@ -303,6 +325,36 @@ def actuation_targets(mesh, x: np.ndarray, R: torch.Tensor | None, cfg: TrainCon
     return torch.cat(out), clamped
 
 
+def jaw_twists(data: IdentityData) -> np.ndarray:
+    """The static expressions' mandible transforms in the jaw frame as N_B's 6 numbers (axis-angle, translation):
+    (K,6). Blended by the blendweights they are the jaw's linear rig (expression_basis)."""
+    from scipy.spatial.transform import Rotation
+
+    if data.expressions is None:
+        raise ValueError(f"identity {data.name}: expression_basis needs its static expressions (expressions.npz)")
+    F = np.asarray(data.jaw_frame, np.float64)
+    local = np.linalg.inv(F)[None] @ data.expressions[1] @ F[None]
+    return np.concatenate([Rotation.from_matrix(local[:, :3, :3]).as_rotvec(), local[:, :3, 3]], axis=1)
+
+
+def expression_basis(data: IdentityData, bones, R: torch.Tensor | None, cfg: TrainConfig) -> torch.Tensor:
+    """The actuation basis (K,n,6) float32 of an identity: ``A*_k - I`` at its query points (in the network's frame),
+    A*_k inverted from the lattice fitted to its k-th static expression (one factorization, K solves)."""
+    from .inversion import InversionConfig, fit_lattice
+
+    if data.expressions is None:
+        raise ValueError(f"identity {data.name}: expression_basis needs its static expressions (expressions.npz)")
+    face, mandible = data.expressions
+    mesh = data.hexmesh
+    W = data.embedding["face"].matrix(mesh.hexes, mesh.n_nodes)
+    mu = SimConfig.from_dict(cfg.simulate).mu
+    fit = fit_lattice(mesh, W, bones, face, mandible, np.arange(len(face)), InversionConfig(), mu)
+    basis, clamped = actuation_targets(mesh, fit["x"], R, cfg)
+    log.info("identity %s: actuation basis of %d expressions (fit %.4f mm mean, %d Gauss points clamped)",
+             data.name, len(face), fit["face_error_mm"].mean(), clamped)  # fmt: skip
+    return basis.to(R.device if R is not None else "cpu")
+
+
 class Trainer:
     """Trains one ConstraintGenerator on several identities; state is checkpointable and resumable."""
 
@@ -325,6 +377,7 @@ class Trainer:
         self.ids = [_Prepared(d, cfg, self.device) for d in identities]
         if net.grid_resolution:
             self.model.actuation.set_grid_box(torch.cat([p.X for p in self.ids]))
+        self.stored_bases = None  # name -> (X, basis) of the training styles, read with a model (for_inference)
         self.step = 0
         self.history: list[dict] = []
         self._reset_progress()
@@ -357,14 +410,17 @@ class Trainer:
         s = self.model.style_codes[k].expand(len(b), -1) if style is None else style.to(self.device)
         z = self.model.code(b, s)
         m = self.model.modulation_code(z)
-        jaw = jaw_to_identity(self.model.jaw_transform(z), p.jaw_frame)
+        c = self.model.mixing_weights(z, b)
+        jaw = jaw_to_identity(self.jaw_transform(k, z, b), p.jaw_frame)
         if p.sim is None:  # displacement variant
             d = self.model.field(p.X, m, b)[..., :3]
             d = d * self.cfg.displacement_scale_mm
             if p.R is not None:
                 d = torch.einsum("nji,tnj->tni", p.R, d)
+            if p.basis is not None:  # expression_basis: the linear blendshape rig plus the network
+                d = d + torch.einsum("tk,kvi->tvi", b.to(p.basis.dtype), p.basis)
             return d.double(), None, jaw, None
-        Ac = self.model.actuation_field(p.X, m, b)  # (T,n,3,3) canonical
+        Ac = torch.eye(3, device=m.device) + sym_from6(self.field(k, m, b, c=c))  # (T,n,3,3) canonical
         A = Ac if p.R is None else p.R.transpose(1, 2)[None] @ Ac @ p.R[None]
         if actuation_mask is not None:
             s_ = actuation_mask.to(A.dtype)[None, :, None, None]
@@ -372,6 +428,25 @@ class Trainer:
         A = A.reshape(len(b), p.sim.H, 8, 3, 3).double()
         targets = None if p.bones is None else p.bones.targets(jaw.double())
         return A, Ac, jaw, targets
+
+    def jaw_transform(self, k: int, z: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+        """N_B's (T,4,4) jaw-frame transform of identity k for codes z and blendweights b (T,K), over the jaw's linear
+        rig with expression_basis."""
+        jb = self.ids[k].jaw_basis
+        return self.model.jaw_transform(z, None if jb is None else b.to(jb.dtype) @ jb)
+
+    def field(self, k: int, m: torch.Tensor, b: torch.Tensor, pts: torch.Tensor | None = None,
+              c: torch.Tensor | None = None) -> torch.Tensor:  # fmt: skip
+        """The 6-vector of ``A - I`` (T,n,6) at identity k's query points (or those indexed by ``pts``) for codes m
+        and blendweights b (T,K): N_A's output, plus with expression_basis the actuation basis mixed by the weights
+        c (T,K) (ConstraintGenerator.mixing_weights; default b)."""
+        p = self.ids[k]
+        X = p.X if pts is None else p.X[pts]
+        a = self.model.field(X, m, b)
+        if p.basis is not None:
+            B = p.basis if pts is None else p.basis[:, pts]
+            a = a + torch.einsum("tk,kni->tni", (b if c is None else c).to(B.dtype), B)
+        return a
 
     def predict(self, k: int, frames: torch.Tensor, weights: torch.Tensor | None = None, style=None,
                 warm: bool = True, stats: LayerStats | None = None, actuation_mask=None):  # fmt: skip
@@ -411,7 +486,12 @@ class Trainer:
         out["normal"] = (1.0 - (n * p.target_normals[frames]).sum(-1)).mean()
         if Ac is not None:
             idx = torch.randint(0, Ac.shape[1], (min(cfg.act_samples, Ac.shape[1]),), generator=self.rng)
-            out["actuation"] = (Ac[:, idx] - torch.eye(3, device=Ac.device)).flatten(2).norm(dim=-1).mean()
+            rest = torch.eye(3, device=Ac.device)
+            if p.basis is not None:  # the regularizer (Eq. 5) acts on N_A's part, not on the mixed basis
+                b = p.weights[frames]
+                c = self.model.mixing_weights(self.model.code(b, self.model.style_codes[k].expand(len(b), -1)), b)
+                rest = rest + sym_from6(torch.einsum("tk,kni->tni", c.to(p.basis.dtype), p.basis[:, idx]))
+            out["actuation"] = (Ac[:, idx] - rest).flatten(2).norm(dim=-1).mean()
         else:
             out["actuation"] = torch.zeros((), device=face.device)
         return out
@@ -421,7 +501,7 @@ class Trainer:
         p = self.ids[k]
         b = p.weights[frames]
         z = self.model.code(b, self.model.style_codes[k].expand(len(b), -1))
-        jaw = jaw_to_identity(self.model.jaw_transform(z), p.jaw_frame).double()
+        jaw = jaw_to_identity(self.jaw_transform(k, z, b), p.jaw_frame).double()
         tgt = p.jaw_target[frames]
         if p.jaw_points is None:
             return (jaw - tgt).flatten(1).norm(dim=-1).mean()
@@ -487,12 +567,13 @@ class Trainer:
         for k, p in enumerate(self.ids):
             loc = torch.randint(0, len(p.train_idx), (min(cfg.fit_frames, len(p.train_idx)),), generator=self.rng)
             b = p.weights[torch.as_tensor(p.train_idx)[loc]]
-            m = self.model.modulation_code(self.model.code(b, self.model.style_codes[k].expand(len(b), -1)))
+            z = self.model.code(b, self.model.style_codes[k].expand(len(b), -1))
+            m, c = self.model.modulation_code(z), self.model.mixing_weights(z, b)
             if cfg.fit_loss == "force":
-                value, surrogate = self._force_residual(k, loc, m, b)
+                value, surrogate = self._force_residual(k, loc, m, b, c)
             else:
                 pts = torch.randint(0, p.X.shape[0], (min(cfg.fit_points, p.X.shape[0]),), generator=self.rng)
-                a = self.model.field(p.X[pts], m, b)
+                a = self.field(k, m, b, pts, c)
                 value = surrogate = (((a - p.fit_target[loc][:, pts]) ** 2) * wts).sum(-1).mean()
             (surrogate / len(self.ids)).backward()
             total += float(value.detach()) / len(self.ids)
@@ -505,11 +586,12 @@ class Trainer:
         self.history.append(record)
         return record
 
-    def _force_residual(self, k: int, loc: torch.Tensor, m: torch.Tensor, b: torch.Tensor):
+    def _force_residual(self, k: int, loc: torch.Tensor, m: torch.Tensor, b: torch.Tensor, c: torch.Tensor):
         """(value, surrogate) of the ``force`` regression loss of identity k's training frames ``loc`` (indices into
-        its train_idx) for modulation codes m: value = mean over frames of f^T K^-1 f / f0^T K^-1 f0 with
-        f = div(R* (A - A*)) at the fitted lattice (R* = polar(F(x_t)) held fixed) and f0 that of A = I; the
-        surrogate has the value's gradient (2 (df/dA)^T K^-1 f) from one solve with the factored K."""
+        its train_idx) for modulation codes m and basis weights c: value = mean over frames of
+        f^T K^-1 f / f0^T K^-1 f0 with f = div(R* (A - A*)) at the fitted lattice (R* = polar(F(x_t)) held fixed)
+        and f0 that of A = I; the surrogate has the value's gradient (2 (df/dA)^T K^-1 f) from one solve with the
+        factored K."""
         p = self.ids[k]
         sim, T = p.sim, len(loc)
         x = torch.as_tensor(p.data.lattice_fit[p.train_idx[loc.numpy()]], dtype=torch.float64, device=self.device)
@@ -517,7 +599,7 @@ class Trainer:
         R, _ = polar_rotation(F, tol=1e-8)
         eye = torch.eye(3, dtype=torch.float64, device=self.device)
         Astar = eye + sym_from6(p.fit_target[loc].double())  # canonical (T,n,3,3)
-        Ac = self.model.actuation_field(p.X, m, b).double()
+        Ac = eye + sym_from6(self.field(k, m, b, c=c).double())
         dA = Ac - Astar
         if p.R is not None:
             Rw = p.R.double()
@@ -595,9 +677,12 @@ class Trainer:
         return record
 
     @classmethod
-    def for_inference(cls, model_path, meta_path, target: IdentityData, device="cpu") -> Trainer:
+    def for_inference(cls, model_path, meta_path, target: IdentityData, device="cpu", bases_path=None) -> Trainer:
         """A trained model driving ``target`` (any identity with a lattice and mapping). Style codes by the
-        training identities' names: ``trainer.style_names``; pass explicit ``style`` codes to predict()."""
+        training identities' names: ``trainer.style_names``; pass explicit ``style`` codes to predict().
+
+        A model trained with expression_basis needs the target's expressions (its own basis) and, for the other
+        training styles' bases (styled_basis), ``bases_path`` (default: bases.npz beside the model, when there)."""
         import json
         from pathlib import Path
 
@@ -619,9 +704,44 @@ class Trainer:
         self.style_names = list(meta["identities"])
         self.rng = torch.Generator().manual_seed(cfg.seed)
         self.ids = [_Prepared(target, cfg, self.device)]
+        self.stored_bases = None
+        if self.ids[0].basis is not None:
+            bases_path = Path(model_path).with_name("bases.npz") if bases_path is None else Path(bases_path)
+            if bases_path.is_file():
+                self.stored_bases = load_bases(bases_path, self.style_names, self.net_config.n_expressions)
         self.step, self.history, self.optimizer = 0, [], None
         self._reset_progress()
         return self
+
+    def style_bases(self) -> dict:
+        """name -> (canonical query points (n,3), actuation basis (K,n,6), jaw basis (K,6)) of every training style
+        with a basis: the training identities' own, or those stored with the model (for_inference)."""
+        if self.stored_bases is not None:
+            return self.stored_bases
+        return {p.data.name: (p.X, p.basis, p.jaw_basis) for p in self.ids if p.basis is not None}
+
+    def styled_basis(self, k: int, blend: dict[str, float]) -> tuple:
+        """Identity k's (actuation basis (K,n,6), jaw basis (K,6)) in a (blended) training style, e.g.
+        {"id1": 1.0}: ``sum_s w_s B_s``, each style's actuation basis resampled at k's canonical query points
+        (inverse-distance weights of the 8 nearest of its own), its own where the style is k's own. (None, None)
+        for a model without expression_basis."""
+        p = self.ids[k]
+        if p.basis is None:
+            return None, None
+        bases = self.style_bases()
+        missing = sorted(n for n in blend if n != p.data.name and n not in bases)
+        if missing:
+            raise ValueError(f"no actuation basis of style(s) {missing} (the model's: {sorted(bases)})")
+        out, jaw = torch.zeros_like(p.basis), torch.zeros_like(p.jaw_basis)
+        for name, w in blend.items():
+            if name == p.data.name:
+                out += w * p.basis
+                jaw += w * p.jaw_basis
+            else:
+                X, B, J = bases[name]
+                out += w * resample_basis(X, B, p.X).to(out)
+                jaw += w * J.to(jaw)
+        return out, jaw
 
     def style_code(self, blend: dict[str, float]) -> torch.Tensor:
         """A style code (style_dim,) as a blend of training identities' codes, e.g. {"id0": 0.3, "id1": 0.7}."""
@@ -719,6 +839,55 @@ class Trainer:
                 "val_frames": {p.data.name: len(p.val_idx) for p in self.ids}}  # fmt: skip
 
 
+def resample_basis(X: torch.Tensor, B: torch.Tensor, Y: torch.Tensor, neighbours: int = 8) -> torch.Tensor:
+    """An actuation basis B (K,n,6) given at canonical points X (n,3), at the points Y (m,3): inverse-distance
+    weights of the ``neighbours`` nearest (a point within 1e-6 mm takes that point's value exactly)."""
+    from scipy.spatial import cKDTree
+
+    Xn, Yn = X.detach().cpu().double().numpy(), Y.detach().cpu().double().numpy()
+    d, i = cKDTree(Xn).query(Yn, k=min(neighbours, len(Xn)))
+    d, i = d.reshape(len(Yn), -1), i.reshape(len(Yn), -1)
+    w = 1.0 / np.maximum(d, 1e-6) ** 2
+    exact = d[:, 0] <= 1e-6
+    w[exact] = 0.0
+    w[exact, 0] = 1.0
+    w /= w.sum(1, keepdims=True)
+    wt = torch.as_tensor(w, dtype=torch.float32, device=B.device)
+    return (B.float()[:, torch.as_tensor(i, device=B.device)] * wt[None, :, :, None]).sum(2)
+
+
+def save_bases(path, bases: dict) -> None:
+    """The training styles' actuation bases (Trainer.style_bases) as an npz: names (S,), X_<name> (n,3) float32,
+    basis_<name> (K,n,6) float16, jaw_<name> (K,6) float32 (style transfer and blending at inference)."""
+    from .io import save_npz
+
+    arrays = {"names": np.array(sorted(bases))}
+    for name, (X, B, J) in bases.items():
+        arrays[f"X_{name}"] = X.detach().cpu().numpy().astype(np.float32)
+        arrays[f"basis_{name}"] = B.detach().cpu().numpy().astype(np.float16)
+        arrays[f"jaw_{name}"] = J.detach().cpu().numpy().astype(np.float32)
+    save_npz(path, arrays)
+
+
+def load_bases(path, names: list[str], n_expressions: int) -> dict:
+    """The file of :func:`save_bases`, checked: name -> (X (n,3), basis (K,n,6)) float32 tensors."""
+    from .io import InputError, load_npz
+
+    d = load_npz(path, required=("names",))
+    have = [str(n) for n in d["names"]]
+    if sorted(have) != sorted(names):
+        raise InputError(path, f"holds the bases of {have}, the model was trained on {names}")
+    out = {}
+    K = n_expressions
+    for n in have:
+        X, B, J = d.get(f"X_{n}"), d.get(f"basis_{n}"), d.get(f"jaw_{n}")
+        if X is None or B is None or J is None or X.ndim != 2 or X.shape[1] != 3 or B.ndim != 3 \
+                or B.shape[:2] != (K, len(X)) or J.shape != (K, 6):  # fmt: skip
+            raise InputError(path, f"style {n}: X_{n} (n,3), basis_{n} ({K},n,c) and jaw_{n} ({K},6) expected")
+        out[n] = tuple(torch.as_tensor(a, dtype=torch.float32) for a in (X, B, J))
+    return out
+
+
 class TrainingDiverged(RuntimeError):
     """The validation error turned non-finite or blew up; the message names the step."""
 
@@ -729,7 +898,8 @@ def content_digest(data: IdentityData) -> str:
 
     h = hashlib.blake2b(digest_size=16)
     arrays = [data.hexmesh.nodes, data.hexmesh.hexes, data.faces, data.jaw_frame, data.frames_face, data.frames_jaw,
-              data.weights, data.sequence, data.lattice_fit, data.lip_mask]  # fmt: skip
+              data.weights, data.sequence, data.lattice_fit, data.lip_mask,
+              *(data.expressions or (None,))]  # fmt: skip
     for name in sorted(data.embedding.surfaces):
         e = data.embedding[name]
         arrays += [e.hex, e.weights, e.attached]
@@ -741,10 +911,11 @@ def content_digest(data: IdentityData) -> str:
 
 
 def load_identity(name, hexmesh, embedding, capture, meta, weights, mapping, mapping_meta,
-                  lattice_fit=None) -> IdentityData:  # fmt: skip
+                  lattice_fit=None, expressions=None) -> IdentityData:  # fmt: skip
     """An identity's training inputs from its stage outputs (paths), checked for consistency.
 
-    ``lattice_fit``: the identity's fit-lattice output (the physics-informed start), or None."""
+    ``lattice_fit``: the identity's fit-lattice output (the physics-informed start), or None; ``expressions``: its
+    capture/expressions.npz (the actuation basis, expression_basis), or None."""
     from .embedding import Embedding
     from .io import InputError, load_npz
     from .lattice import HexMesh
@@ -776,12 +947,30 @@ def load_identity(name, hexmesh, embedding, capture, meta, weights, mapping, map
                         frames_face=cap["face"], frames_jaw=cap["mandible"], weights=w,
                         mapping=load_mapping(mapping, mapping_meta),
                         lip_mask=None if lip is None else np.asarray(lip, bool), sequence=seq,
-                        lattice_fit=fit)  # fmt: skip
+                        lattice_fit=fit, expressions=load_expressions(expressions, V, w.shape[1]))  # fmt: skip
+
+
+def load_expressions(path, n_vertices: int, n_expressions: int) -> tuple | None:
+    """(face (K,V,3), mandible (K,4,4)) of an expressions.npz, checked against the embedded face and the K
+    blendweights; None for no path."""
+    if path is None:
+        return None
+    from .io import InputError, load_npz
+
+    e = load_npz(path, required=("face", "mandible"))
+    if e["face"].shape != (n_expressions, n_vertices, 3):
+        raise InputError(path, f"face must be ({n_expressions},{n_vertices},3) (K expressions of the embedded "
+                               f"face), got {e['face'].shape}")  # fmt: skip
+    if e["mandible"].shape != (n_expressions, 4, 4):
+        raise InputError(path, f"mandible must be ({n_expressions},4,4), got {e['mandible'].shape}")
+    if not (np.isfinite(e["face"]).all() and np.isfinite(e["mandible"]).all()):
+        raise InputError(path, "face or mandible holds NaN or inf")
+    return np.asarray(e["face"], np.float64), np.asarray(e["mandible"], np.float64)
 
 
 def run_training(data: list[IdentityData], cfg: TrainConfig, device, out_model, out_meta, out_log, checkpoint,
                  resume: bool = True, progress: bool = False, init_model=None, init_meta=None,
-                 out_curve=None) -> Trainer:  # fmt: skip
+                 out_curve=None, out_bases=None) -> Trainer:  # fmt: skip
     """Train with checkpoints, validation and early stopping; resume from ``checkpoint`` when it exists, ``resume``
     is set and it was written by this run (same settings and input content).
 
@@ -789,7 +978,8 @@ def run_training(data: list[IdentityData], cfg: TrainConfig, device, out_model, 
     steps (and when the regression ends) the held-out validation frames are simulated, and the written model is
     the best by validation error. SIGTERM/SIGINT write a checkpoint, then exit. ``init_model`` / ``init_meta``:
     start from a trained model of the same identities and network (fine-tuning, e.g. with contact).
-    ``out_curve``: a PNG of the training and validation curves."""
+    ``out_curve``: a PNG of the training and validation curves. ``out_bases``: the training styles' actuation
+    bases (expression_basis; save_bases), which inference needs to transfer or blend a style."""
     import hashlib
     import json
     import signal
@@ -845,6 +1035,9 @@ def run_training(data: list[IdentityData], cfg: TrainConfig, device, out_model, 
     total = trainer.total_steps
     bar = tqdm(total=total, initial=trainer.step, desc="train", unit="step", disable=not progress)
     try:
+        if trainer.step == 0 and not trainer.fitting and total and (v := trainer.run_validation()) is not None:
+            # an end-to-end start is validated first: the written model is never worse than the start
+            log.info("step 0: validation %.4f mm (%.1f s)", v["val"], v["seconds"])
         while trainer.step < total and trainer.stopped is None:
             was_fitting = trainer.fitting
             rec = trainer.step_once()
@@ -877,6 +1070,8 @@ def run_training(data: list[IdentityData], cfg: TrainConfig, device, out_model, 
     if out_curve is not None:
         with atomic_path(out_curve, suffix=".png") as tmp:
             plot_training_curve(trainer.history, tmp, title=f"{cfg.variant}")
+    if out_bases is not None:
+        save_bases(out_bases, trainer.style_bases())
     return trainer
 
 

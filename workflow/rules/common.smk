@@ -86,11 +86,13 @@ def identity_inputs(identity):
             0
         ],
         "lattice_fit": expand(rules.fit_lattice.output.fit, identity=identity)[0],
+        "expressions": expand(rules.synth.output.expressions, identity=identity)[0],
     }
 
 
-# training also takes the fitted lattices (the physics-informed start); evaluation does not
-TRAIN_INPUTS = PER_IDENTITY_INPUTS + ("lattice_fit",)
+# training also takes the fitted lattices (the physics-informed start) and the static expressions (the actuation
+# basis); evaluation takes the expressions too (evaluate_inputs), not the fitted lattices
+TRAIN_INPUTS = PER_IDENTITY_INPUTS + ("lattice_fit", "expressions")
 
 
 def train_inputs(wildcards):
@@ -192,7 +194,7 @@ def infer_inputs(wildcards):
     ident, task = wildcards.identity, wildcards.task
     files = {
         k: identity_inputs(ident)[k]
-        for k in ("hexmesh", "embedding", "meta", "mapping", "mapping_meta")
+        for k in ("hexmesh", "embedding", "meta", "mapping", "mapping_meta", "expressions")
     }
     trained = rules.finetune_contact if task == "finetuned" else rules.train_actuation
     files["model"] = expand(trained.output.model, model=INFER["model"])[0]
@@ -216,7 +218,8 @@ def infer_args(wildcards, input):
     args = (
         f"--model {input.model} --model-meta {input.model_meta} --identity {ident} --hexmesh {input.hexmesh}"
         f" --embedding {input.embedding} --meta {input.meta} --mapping {input.mapping}"
-        f" --mapping-meta {input.mapping_meta} --style {style} --weights {input.weights}"
+        f" --mapping-meta {input.mapping_meta} --expressions {input.expressions}"
+        f" --style {style} --weights {input.weights}"
         f" --weights-key test_weights --frames {frames} --ipc"
     )
     if (

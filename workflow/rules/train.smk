@@ -3,7 +3,7 @@
 # Needs: per training identity its lattice, embedding, train capture, meta, blendweights and mapping.
 # Makes: results/{identity}/fit_lattice/{lattice_fit.npz, report.json} (per training frame the lattice that meets
 #        the capture and the bones); results/all/train_actuation/{model}/{model.pt, model.json, train_log.json,
-#        train_curve.png}; a checkpoint.pt beside them that a rerun of the same run resumes from. {model} is a
+#        train_curve.png, bases.npz}; a checkpoint.pt beside them that a rerun of the same run resumes from. {model} is a
 #        variant (N, CS, CSL, CSW, CSWL, displacement) or, for the single-identity variants,
 #        "<variant>-<identity>" (single-id0, yang2022-id0, ...).
 
@@ -42,6 +42,7 @@ rule train_actuation:
         meta="results/all/train_actuation/{model}/model.json",
         log_json="results/all/train_actuation/{model}/train_log.json",
         curve="results/all/train_actuation/{model}/train_curve.png",
+        bases="results/all/train_actuation/{model}/bases.npz",
     log:
         "logs/train_actuation/{model}.log",
     benchmark:
@@ -64,13 +65,14 @@ rule train_actuation:
     shell:
         "physface train-actuation {params.identities} --config '{params.config}' --seed {params.seed}"
         " --threads {threads} --out-model {output.model} --out-meta {output.meta} --out-log {output.log_json}"
-        " --out-curve {output.curve}"
+        " --out-curve {output.curve} --out-bases {output.bases}"
         " --checkpoint {params.checkpoint} --no-progress 2> {log}"
 
 
 # Fine-tuning with differentiable collision (paper Fig. 16): the inference model trained further with every
 # frame solved contact-aware on the lips (IPC) and the gradient through the contact-augmented equilibrium.
-# Makes: results/all/finetune_contact/{model}/{model.pt, model.json, train_log.json} (+ checkpoint.pt).
+# Makes: results/all/finetune_contact/{model}/{model.pt, model.json, train_log.json, train_curve.png, bases.npz}
+# (+ checkpoint.pt).
 
 
 rule finetune_contact:
@@ -83,6 +85,7 @@ rule finetune_contact:
         meta="results/all/finetune_contact/{model}/model.json",
         log_json="results/all/finetune_contact/{model}/train_log.json",
         curve="results/all/finetune_contact/{model}/train_curve.png",
+        bases="results/all/finetune_contact/{model}/bases.npz",
     log:
         "logs/finetune_contact/{model}.log",
     benchmark:
@@ -106,5 +109,5 @@ rule finetune_contact:
         "physface train-actuation {params.identities} --config '{params.config}' --seed {params.seed}"
         " --threads {threads} --init-model {input.init_model} --init-meta {input.init_meta}"
         " --out-model {output.model} --out-meta {output.meta} --out-log {output.log_json}"
-        " --out-curve {output.curve}"
+        " --out-curve {output.curve} --out-bases {output.bases}"
         " --checkpoint {params.checkpoint} --no-progress 2> {log}"

@@ -673,6 +673,10 @@ properties:
         type: number
         exclusiveMinimum: 1
         default: 5.0
+      expression_basis:
+        description: Start the model from the identity's linear rig - the actuation is its actuation basis (A*_k - I inverted from the lattice fitted to each static expression, in the network's frame) mixed by the blendweights plus N_A's output, and the jaw N_B's output plus the blend of the expressions' mandible transforms; the displacement variant adds its output to the linear blendshape rig. Needs every identity's expressions.npz.
+        type: boolean
+        default: false
       displacement_scale_mm:
         description: Displacement variant only, network output times this is the face displacement [mm].
         type: number
@@ -706,6 +710,7 @@ properties:
           input_scale_mm: {description: "Canonical coordinates are divided by this before N_A [mm].", type: number, exclusiveMinimum: 0, default: 100.0}
           grid_resolution: {description: "Cells per axis of a learned feature grid over the canonical box, sampled trilinearly and added to N_A's first hidden layer (0 - none, the paper's network).", type: integer, minimum: 0, default: 0}
           grid_features: {description: "Features per grid cell.", type: integer, minimum: 1, default: 8}
+          basis_mixing: {description: "With expression_basis - an MLP of the activation code gives the basis' mixing weights c = b + MLP_c(z) in place of the blendweights b.", type: boolean, default: false}
           expression_heads: {description: "N_A outputs K + 1 actuation fields mixed by the blendweights, a = a_0 + sum_k b_k a_k, all from the one modulated network (false - one field, the paper's network).", type: boolean, default: false}
       simulate:
         description: Simulator settings while training (SimConfig fields, as the simulate section).

@@ -17,18 +17,18 @@ def load_inputs(identities, hexmesh, embedding, capture, test, meta, weights, ma
 
     lists = dict(zip(PER_IDENTITY, (hexmesh, embedding, capture, test, meta, weights, mapping, mapping_meta)))
     check_per_identity(identities, **lists)
+    if expressions:
+        check_per_identity(identities, expressions=expressions)
     data = {}
     for i, name in enumerate(identities):
         paths = {k: v[i] for k, v in lists.items()}
         test_path = paths.pop("test")
-        d = load_identity(name, **paths)
+        d = load_identity(name, **paths, expressions=expressions[i] if expressions else None)
         data[name] = (
             d,
             load_npz(test_path, required=("face", "mandible")),
             load_npz(paths["weights"], required=("test_weights", "test_residual_mm", "train_weights")),
         )
-    if expressions:
-        check_per_identity(identities, expressions=expressions)
     rigs = {}
     for name, path in zip(identities if expressions else (), expressions):
         e = load_npz(path, required=("face",))

@@ -17,12 +17,16 @@ log = logging.getLogger("physface.infer")
 @click.command("infer")
 @click.option("--model", required=True, type=click.Path(dir_okay=False), help="Trained model.pt.")
 @click.option("--model-meta", required=True, type=click.Path(dir_okay=False), help="Its model.json.")
+@click.option("--model-bases", type=click.Path(dir_okay=False), default=None,
+              help="The model's bases.npz (the training styles' actuation bases) [beside --model].")
 @click.option("--identity", required=True, help="Name of the identity whose geometry and jaw frame are driven.")
 @click.option("--hexmesh", required=True, type=click.Path(dir_okay=False), help="The identity's hexmesh.npz.")
 @click.option("--embedding", required=True, type=click.Path(dir_okay=False), help="The identity's embedding.npz.")
 @click.option("--meta", required=True, type=click.Path(dir_okay=False), help="The identity's capture/meta.npz.")
 @click.option("--mapping", required=True, type=click.Path(dir_okay=False), help="The identity's mapping.pt.")
 @click.option("--mapping-meta", required=True, type=click.Path(dir_okay=False), help="The identity's mapping.json.")
+@click.option("--expressions", type=click.Path(dir_okay=False), default=None,
+              help="The identity's expressions.npz: its actuation basis (a model trained with expression_basis).")
 @click.option("--style", required=True, help="A training identity's style, or a blend 'a:0.3,b:0.7'.")
 @click.option(
     "--weights",
@@ -53,9 +57,9 @@ log = logging.getLogger("physface.infer")
 @click.option("--fps", type=float, default=30.0, show_default=True, help="Frame rate written to the exports.")
 @click.option("--out-dir", required=True, type=click.Path(file_okay=False), help="Output folder.")
 @common_options
-def command(model, model_meta, identity, hexmesh, embedding, meta, mapping, mapping_meta, style, weights,
-            weights_key, frames, reference, ipc, friction, paralysis, osteotomy_scale, jaw_close_deg, config_json, fps,
-            out_dir, device, seed, progress):  # fmt: skip
+def command(model, model_meta, model_bases, identity, hexmesh, embedding, meta, mapping, mapping_meta, expressions,
+            style, weights, weights_key, frames, reference, ipc, friction, paralysis, osteotomy_scale, jaw_close_deg,
+            config_json, fps, out_dir, device, seed, progress):  # fmt: skip
     """Animate an identity with a trained model: its geometry, a (blended) style, any blendweight sequence.
 
     Writes anim.npz (with --ipc the contact-aware result; anim_noipc.npz beside it), an OBJ sequence,
@@ -84,8 +88,13 @@ def command(model, model_meta, identity, hexmesh, embedding, meta, mapping, mapp
         blend = parse_style(style)
     except (ValueError, TypeError) as exc:
         raise click.BadParameter(str(exc), param_hint="--config/--style") from exc
-    K = json.loads(Path(model_meta).read_text())["network"]["n_expressions"]
-    target, lip_mask, meta_arrays = load_target(identity, hexmesh, embedding, meta, mapping, mapping_meta, K)
+    model_json = json.loads(Path(model_meta).read_text())
+    K = model_json["network"]["n_expressions"]
+    if model_json["config"].get("expression_basis") and expressions is None:
+        raise click.BadParameter(f"{model_meta} was trained with expression_basis: give the identity's "
+                                 "expressions.npz (its actuation basis)", param_hint="--expressions")  # fmt: skip
+    target, lip_mask, meta_arrays = load_target(identity, hexmesh, embedding, meta, mapping, mapping_meta, K,
+                                                expressions)  # fmt: skip
     w = load_weights(weights, weights_key, K)
     if frames is not None:
         w = w[:frames]
@@ -100,7 +109,7 @@ def command(model, model_meta, identity, hexmesh, embedding, meta, mapping, mapp
     run = {"identity": identity, "style": blend, "weights": str(weights), "weights_key": weights_key,
            "frames": len(w), "ipc": bool(ipc), "friction": friction, "paralysis": paralysis,
            "osteotomy_scale": osteotomy_scale, "jaw_close_deg": jaw_close_deg}  # fmt: skip
-    inf = Trainer.for_inference(model, model_meta, target, device=device)
+    inf = Trainer.for_inference(model, model_meta, target, device=device, bases_path=model_bases)
     if osteotomy_scale is not None:
         from ..infer import apply_osteotomy
 
@@ -113,6 +122,8 @@ def command(model, model_meta, identity, hexmesh, embedding, meta, mapping, mapp
             raise click.BadParameter(str(exc), param_hint="--osteotomy-scale") from exc
     try:
         code = inf.style_code(blend)
+        if inf.ids[0].basis is not None:  # the (blended) style's actuation and jaw bases
+            inf.ids[0].basis, inf.ids[0].jaw_basis = inf.styled_basis(0, blend)
     except ValueError as exc:
         raise click.BadParameter(str(exc), param_hint="--style") from exc
     para = None

@@ -42,12 +42,16 @@ PER_IDENTITY = ("hexmesh", "embedding", "capture", "meta", "weights", "mapping",
 )
 @click.option("--lattice-fit", multiple=True, type=click.Path(dir_okay=False),
               help="fit_lattice/lattice_fit.npz per identity (the physics-informed start, fit_steps > 0).")
+@click.option("--expressions", multiple=True, type=click.Path(dir_okay=False),
+              help="capture/expressions.npz per identity (the actuation basis, expression_basis).")
 @click.option("--config", "config_json", default=None, help="train_actuation settings (TrainConfig fields) as JSON.")
 @click.option("--out-model", required=True, type=click.Path(dir_okay=False), help="Output model.pt (state_dict).")
 @click.option("--out-meta", required=True, type=click.Path(dir_okay=False), help="Output model.json sidecar.")
 @click.option("--out-log", required=True, type=click.Path(dir_okay=False), help="Output train_log.json (per step).")
 @click.option("--out-curve", type=click.Path(dir_okay=False), default=None,
               help="Optional train_curve.png (training and validation error against step).")
+@click.option("--out-bases", type=click.Path(dir_okay=False), default=None,
+              help="Optional bases.npz: the training styles' actuation bases (expression_basis), for inference.")
 @click.option("--checkpoint", required=True, type=click.Path(dir_okay=False), help="Checkpoint file (resumed from).")
 @click.option("--resume/--no-resume", default=True, show_default=True, help="Continue from --checkpoint if present.")
 @click.option("--init-model", type=click.Path(dir_okay=False), default=None,
@@ -55,9 +59,9 @@ PER_IDENTITY = ("hexmesh", "embedding", "capture", "meta", "weights", "mapping",
 @click.option("--init-meta", type=click.Path(dir_okay=False), default=None, help="Its model.json.")
 @click.option("--threads", type=int, default=2, show_default=True, help="Torch CPU threads.")
 @common_options
-def command(identities, hexmesh, embedding, capture, meta, weights, mapping, mapping_meta, lattice_fit, config_json,
-            out_model, out_meta, out_log, out_curve, checkpoint, resume, init_model, init_meta, threads, device, seed,
-            progress):  # fmt: skip
+def command(identities, hexmesh, embedding, capture, meta, weights, mapping, mapping_meta, lattice_fit, expressions,
+            config_json, out_model, out_meta, out_log, out_curve, out_bases, checkpoint, resume, init_model, init_meta,
+            threads, device, seed, progress):  # fmt: skip
     """Train the expression/style actuation model on several identities at once.
 
     --seed sets the seed of initialization and frame sampling (it overrides a seed in --config).
@@ -70,7 +74,9 @@ def command(identities, hexmesh, embedding, capture, meta, weights, mapping, map
     val_every steps they are simulated, training stops early when the validation error stops falling, and the
     model written is the best one by validation error. With fit_steps > 0 (and --lattice-fit per identity) the
     actuation network is first regressed onto the actuations that reproduce the fitted lattices (no simulation),
-    then trained end to end. The test frames are never read.
+    then trained end to end. With expression_basis (and --expressions per identity) the actuation is the
+    identity's actuation basis, inverted from its static expressions and blended by the blendweights, plus what
+    the network learns. The test frames are never read.
 
     Fine-tuning with differentiable collision (the paper's Fig. 16): --init-model/--init-meta of a trained model
     and a config with "contact" (ContactConfig fields) solve every training frame with IPC on the lips and
@@ -105,12 +111,18 @@ def command(identities, hexmesh, embedding, capture, meta, weights, mapping, map
     elif cfg.fit_steps and cfg.switches["physics"]:
         raise click.BadParameter(f"fit_steps = {cfg.fit_steps} needs a fitted lattice per identity",
                                  param_hint="--lattice-fit")  # fmt: skip
+    if expressions:
+        check_per_identity(identities, expressions=expressions)
+    elif cfg.expression_basis and cfg.switches["physics"]:
+        raise click.BadParameter("expression_basis needs the static expressions per identity",
+                                 param_hint="--expressions")  # fmt: skip
     fits = list(lattice_fit) or [None] * len(identities)
-    data = [load_identity(name, **{k: v[i] for k, v in lists.items()}, lattice_fit=fits[i])
+    exprs = list(expressions) if cfg.expression_basis else [None] * len(identities)
+    data = [load_identity(name, **{k: v[i] for k, v in lists.items()}, lattice_fit=fits[i], expressions=exprs[i])
             for i, name in enumerate(identities)]  # fmt: skip
     try:
         run_training(data, cfg, device=device, out_model=out_model, out_meta=out_meta, out_log=out_log,
                      checkpoint=checkpoint, resume=resume, progress=progress, init_model=init_model,
-                     init_meta=init_meta, out_curve=out_curve)  # fmt: skip
+                     init_meta=init_meta, out_curve=out_curve, out_bases=out_bases)  # fmt: skip
     except TrainingDiverged as exc:
         raise click.ClickException(str(exc)) from exc
