@@ -9,7 +9,7 @@ experiments:
   single_identities: [id0, id1, id2]  # identities with their own single-identity models (single, yang2022)
   variant_settings:               # train_actuation keys of one variant over the section's
     displacement: {steps: 1500, lr: 3.0e-3, val_every: 100}  # no physics: validation 0.99 mm at step 200, 0.73 at 1600
-    yang2022: {lr: 1.0e-4}        # SIREN in every layer: a third of the others' lr, the ratio that trained it best at 300 steps before
+    yang2022: {lr: 1.0e-5}        # SIREN in every layer: a third of the others' lr, the ratio that trained it best at 300 steps before
   cross_identity: [CSWL, N]       # models scored on style transfer / retargeting against the synthetic truth
   infer:                          # inference examples per training identity (results/{identity}/infer/{task})
     model: CSWL                   # the trained model that drives them
@@ -108,9 +108,9 @@ fit_lattice:                      # per training frame the lattice that meets th
   backend: auto                   # sparse Cholesky backend
 
 train_actuation:
-  steps: 120                      # end-to-end steps at most (after the regression; the early stop may end sooner)
-  lr: 3.0e-4                      # Adam learning rate of the end-to-end steps at their start (cosine decay)
-  lr_final: 1.0e-4                # learning rate at the last step
+  steps: 40                       # end-to-end steps at most (after the regression; the early stop may end sooner)
+  lr: 3.0e-5                      # Adam learning rate of the end-to-end steps (3e-4 raised validation 0.279 -> 0.291)
+  lr_final: 1.0e-5                # learning rate at the last step
   lr_lipschitz_scale: 1.0         # learning rate of the Lipschitz bounds c_i relative to the rest
   identities_per_step: 2          # identities in one step's batch
   frames_per_identity: 2          # frames per identity in one step's batch
@@ -126,7 +126,7 @@ train_actuation:
   val_every: 20                   # steps between validations
   patience: 3                     # early stop after this many validations without a 0.5% gain (best model kept)
   min_improvement: 0.005          # relative gain that counts as a new best
-  fit_steps: 600                  # physics-informed start: regression onto A* = S(F) of the fitted lattices
+  fit_steps: 400                  # physics-informed start: regression onto A* = S(F) (validation 0.2775 at 300, 0.2773 at 600)
   fit_val_every: 0                # validations during the regression (0: at its end only)
   fit_lr: 3.0e-3                  # learning rate of the regression at its start (cosine decay)
   fit_loss: frobenius             # regression loss (force: one frame reproduced to 0.303 mm vs 0.309, 5x the cost)
@@ -134,6 +134,7 @@ train_actuation:
   fit_points: 2048                # Gauss points per identity and regression step
   fit_min_stretch: 0.2            # clamp of the principal stretches of A*
   fit_max_stretch: 5.0
+  expression_basis: true          # start from the identity's rig: actuation and jaw bases of its expressions (0.279 vs 0.770 mm)
   displacement_scale_mm: 10.0     # displacement variant: output scale [mm]
   checkpoint_every: 50            # steps between checkpoints
   log_every: 10                   # steps between loss lines
@@ -146,7 +147,8 @@ train_actuation:
     input_scale_mm: 100.0
     grid_resolution: 0            # learned canonical feature grid (48: validation 0.818 vs 0.843 mm after 300 fit steps)
     grid_features: 8
-    expression_heads: true        # K + 1 fields mixed by the blendweights (validation 0.771 vs 0.877 mm, 600 fit steps)
+    expression_heads: false       # K + 1 fields mixed by b (without the basis 0.771 vs 0.877 mm; with it 0.2788 vs 0.2773)
+    basis_mixing: false           # MLP mixing weights of the basis (validation 0.2861 vs 0.2788 mm, 600 fit steps, heads on)
   simulate:                       # simulator settings while training (SimConfig)
     rtol: 1.0e-5
     adjoint_rtol: 1.0e-5

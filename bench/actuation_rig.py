@@ -1,62 +1,95 @@
-"""The 'actuation rig' on the validation frames: how far a linear blend of inverted actuations goes, no learning.
+"""The 'actuation rig' on the validation frames: how far the identity's actuation basis goes, no learning.
 
     python bench/actuation_rig.py RUN_DIR [id0 id1 ...]
 
-Per identity: the lattice fitted to each of its K static expressions (physface.inversion.fit_lattice),
-A*_k = S(F) inverted, and for every validation frame (the last sequence of its training capture, as the training
-holds it out) the simulation of ``A(b) = I + sum_k b_k (A*_k - I)`` with the frame's projected blendweights b and
-its tracked mandible. Prints its mean per-vertex error against the capture next to the linear blendshape rig's on
-the same frames (project_blendshapes' residuals). The test split is not read.
+Per identity: the actuation basis of train_actuation.expression_basis (A*_k - I inverted from the lattice fitted
+to each of its K static expressions, physface.train.expression_basis), and on the validation frames (the last
+sequence of its training capture, as the training holds it out; 10 evenly strided, as the training validates)
+the simulated face against the capture for
+
+- ``rig``: the basis mixed by the frame's projected blendweights, ``A = I + sym(sum_k b_k a*_k)``;
+- ``span``: the basis mixed by the weights that fit the frame's own inverted actuation A*_t best (least squares
+  over every Gauss point in the Frobenius norm): an oracle, the best a learned mixing c(b, style) could do in
+  the span of the basis;
+
+both with the tracked mandible. Beside them: the linear blendshape rig's error on the same frames
+(project_blendshapes' residuals) and the mandible error [mm, mean distance of its attached points] of the jaw's
+linear rig (the blend of the expressions' mandible transforms, as expression_basis drives N_B) against the
+tracked one. Needs each identity's fit_lattice output. The test split is not read.
 """
 
 from __future__ import annotations
 
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import torch
-from physface.embedding import Embedding
-from physface.inversion import InversionConfig, fit_lattice, stretch_targets
-from physface.io import load_npz
-from physface.lattice import HexMesh
-from physface.sim import ShapeTargetingSim, SimConfig
-from physface.simulate import BoneAttachment
+from physface.layer import simulate, sym_from6
+from physface.networks import axis_angle_to_matrix
+from physface.simulate import rigid_transform
+from physface.train import SYM6_WEIGHTS, TrainConfig, Trainer, actuation_targets, load_identity
+
+
+def identity(run: Path, name: str):
+    r = run / "results" / name
+    return load_identity(name, r / "voxelize/hexmesh.npz", r / "voxelize/embedding.npz", r / "capture/train.npz",
+                         r / "capture/meta.npz", r / "project_blendshapes/weights.npz",
+                         r / "pretrain_mapping/mapping.pt", r / "pretrain_mapping/mapping.json",
+                         lattice_fit=r / "fit_lattice/lattice_fit.npz",
+                         expressions=r / "capture/expressions.npz")  # fmt: skip
+
+
+def face_error(tr: Trainer, sel: np.ndarray, c: torch.Tensor) -> float:
+    """Mean per-vertex error [mm] of identity 0's frames ``sel`` simulated with its basis mixed by c (T,K) and the
+    tracked mandible."""
+    p = tr.ids[0]
+    B, fr = p.basis.double(), torch.as_tensor(sel)
+    Ac = torch.eye(3, dtype=B.dtype) + sym_from6(torch.einsum("tk,kni->tni", c, B))
+    A = Ac if p.R is None else p.R.double().transpose(1, 2)[None] @ Ac @ p.R.double()[None]
+    with torch.no_grad():
+        x = simulate(p.sim, A.reshape(len(sel), p.sim.H, 8, 3, 3), p.bones.targets(p.jaw_target[fr]))
+    return float((tr.embed_face(0, x) - p.target[fr]).norm(dim=-1).mean())
 
 
 def main(run: Path, names: list[str]) -> None:
     torch.set_num_threads(1)
+    cfg = TrainConfig.from_dict({"expression_basis": True, "simulate": {"rtol": 1e-5}})
+    wts = torch.tensor(SYM6_WEIGHTS, dtype=torch.float64).sqrt()
     rows = []
     for name in names:
         t0 = time.perf_counter()
-        r = run / "results" / name
-        mesh = HexMesh.from_npz(r / "voxelize/hexmesh.npz")
-        emb = Embedding.from_npz(r / "voxelize/embedding.npz", n_hexes=mesh.n_hexes)
-        expr = load_npz(r / "capture/expressions.npz", required=("face", "mandible"))
-        cap = load_npz(r / "capture/train.npz", required=("face", "mandible", "sequence"))
-        w = load_npz(r / "project_blendshapes/weights.npz", required=("train_weights", "train_residual_mm"))
-        W = emb["face"].matrix(mesh.hexes, mesh.n_nodes)
-        bones = BoneAttachment.from_embedding(mesh, emb)
-        K = len(expr["face"])
-        xk = fit_lattice(mesh, W, bones, expr["face"], expr["mandible"], np.arange(K), InversionConfig())["x"]
-        D = stretch_targets(mesh, torch.as_tensor(xk))[0] - torch.eye(3, dtype=torch.float64)
-        sim = ShapeTargetingSim(mesh, SimConfig(rtol=1e-5), attachment=bones.W)
-        val = np.flatnonzero(cap["sequence"] == cap["sequence"][-1])
-        errs = []
-        for s in range(0, len(val), 10):
-            idx = val[s : s + 10]
-            b = torch.as_tensor(w["train_weights"][idx])
-            A = torch.eye(3, dtype=D.dtype) + torch.einsum("tk,khqij->thqij", b, D)
-            x, _, _ = sim.forward(A, bones.targets(torch.as_tensor(cap["mandible"][idx])))
-            face = np.stack([W @ xt for xt in x.numpy()])
-            errs.append(np.linalg.norm(face - cap["face"][idx], axis=-1).mean(1))
-        e, rig = np.concatenate(errs).mean(), w["train_residual_mm"][val].mean()
-        rows.append((name, e, rig))
-        print(f"{name}: actuation rig {e:.4f} mm, linear rig {rig:.4f} mm on {len(val)} validation frames "
+        d = identity(run, name)
+        tr = Trainer([d], replace(cfg, fit_steps=0))
+        p = tr.ids[0]
+        sel = p.val_idx[np.unique(np.linspace(0, len(p.val_idx) - 1, 10).round().astype(int))]
+        fr = torch.as_tensor(sel)
+        B = p.basis.double()
+        target, _ = actuation_targets(d.hexmesh, d.lattice_fit[sel], p.R, cfg)
+        M = (B * wts).reshape(len(B), -1).T
+        best = torch.linalg.lstsq(M, (target.double() * wts).reshape(len(sel), -1).T).solution.T  # (T,K)
+
+        b = p.weights[fr].double()
+        e_rig, e_span = face_error(tr, sel, b), face_error(tr, sel, best)
+        lin = b @ p.jaw_basis.double()
+        T = torch.eye(4, dtype=torch.float64).repeat(len(sel), 1, 1)
+        T[:, :3, :3], T[:, :3, 3] = axis_angle_to_matrix(lin[:, :3]), lin[:, 3:]
+        F = torch.as_tensor(d.jaw_frame)
+        jaw = F @ T @ torch.linalg.inv(F)
+        P = p.jaw_points
+        e_jaw = float((rigid_transform(jaw, P) - rigid_transform(p.jaw_target[fr], P)).norm(dim=-1).mean())
+        e_rest = float((P[None] - rigid_transform(p.jaw_target[fr], P)).norm(dim=-1).mean())
+        e_lin = float(np.mean(np.load(run / "results" / name / "project_blendshapes/weights.npz")
+                              ["train_residual_mm"][sel]))  # fmt: skip
+        rows.append((e_rig, e_span, e_lin, e_jaw, e_rest))
+        print(f"{name}: actuation rig {e_rig:.4f} mm, best mixing in its span {e_span:.4f} mm, linear rig "
+              f"{e_lin:.4f} mm; jaw rig {e_jaw:.3f} mm (rest jaw {e_rest:.3f}) on {len(sel)} validation frames "
               f"({time.perf_counter() - t0:.0f} s)", flush=True)  # fmt: skip
-    e, rig = np.mean([r[1] for r in rows]), np.mean([r[2] for r in rows])
-    print(f"mean: actuation rig {e:.4f} mm, linear rig {rig:.4f} mm (ratio {e / rig:.3f})")
+    m = np.mean(rows, axis=0)
+    print(f"mean: actuation rig {m[0]:.4f} mm, best mixing {m[1]:.4f} mm, linear rig {m[2]:.4f} mm; jaw rig "
+          f"{m[3]:.3f} mm (rest {m[4]:.3f})")  # fmt: skip
 
 
 if __name__ == "__main__":

@@ -99,6 +99,12 @@ def test_training_logs_and_a_rerun_has_nothing_to_do(run):
     meta = json.loads((folder / "model.json").read_text())
     assert meta["best"]["val_mm"] == min(r["val"] for r in val) and meta["val_frames"]["id0"] == 10
     assert (folder / "train_curve.png").stat().st_size > 1000
+    # the model starts from each identity's rig: its styles' actuation and jaw bases are written with it
+    assert meta["config"]["expression_basis"]
+    bases = np.load(folder / "bases.npz")
+    assert sorted(bases["names"].tolist()) == ["id0", "id1", "id2"]
+    B, X = bases["basis_id0"], bases["X_id0"]
+    assert B.shape == (20, len(X), 6) and 0.01 < np.abs(B).max() < 5 and bases["jaw_id0"].shape == (20, 6)
     fit = json.loads((run / "results/id0/fit_lattice/report.json").read_text())
     assert fit["n_frames"] == 30 and 0 < fit["face_error_mm"] < 1.0
     proc = subprocess.run([SNAKEMAKE, "--snakefile", str(ROOT / "Snakefile"), "--configfile",

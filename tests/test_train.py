@@ -348,3 +348,19 @@ def test_basis_mixing_and_style_bases(identities, tmp_path):
         load_bases(tmp_path / "bases.npz", ["a", "x"], 2)
     with pytest.raises(ValueError, match="static expressions"):
         Trainer(identities, _config(expression_basis=True))
+
+
+def test_bad_expressions_name_the_file(tmp_path):
+    from physface.io import InputError, save_npz
+    from physface.train import load_expressions
+
+    path = tmp_path / "expressions.npz"
+    save_npz(path, {"face": np.zeros((3, 10, 3)), "mandible": np.tile(np.eye(4), (3, 1, 1))})
+    face, jaw = load_expressions(path, 10, 3)
+    assert face.shape == (3, 10, 3) and jaw.shape == (3, 4, 4)
+    with pytest.raises(InputError, match=r"expressions.npz.*\(4,10,3\)"):
+        load_expressions(path, 10, 4)  # the model has 4 blendweights
+    save_npz(path, {"face": np.full((3, 10, 3), np.nan), "mandible": np.tile(np.eye(4), (3, 1, 1))})
+    with pytest.raises(InputError, match="NaN"):
+        load_expressions(path, 10, 3)
+    assert load_expressions(None, 10, 3) is None
