@@ -69,12 +69,16 @@ def command(model, model_meta, model_bases, identity, hexmesh, embedding, meta, 
     Example:
 
     \b
-        physface infer --model results/all/train_actuation/CSWL/model.pt
-            --model-meta results/all/train_actuation/CSWL/model.json --identity id0
-            --hexmesh results/id0/voxelize/hexmesh.npz --embedding results/id0/voxelize/embedding.npz
-            --meta results/id0/capture/meta.npz --mapping results/id0/pretrain_mapping/mapping.pt
-            --mapping-meta results/id0/pretrain_mapping/mapping.json --style id1
+        physface infer --model results/all/train_actuation/CSWL/model.pt \\
+            --model-meta results/all/train_actuation/CSWL/model.json --identity id0 \\
+            --hexmesh results/id0/voxelize/hexmesh.npz --embedding results/id0/voxelize/embedding.npz \\
+            --meta results/id0/capture/meta.npz --mapping results/id0/pretrain_mapping/mapping.pt \\
+            --mapping-meta results/id0/pretrain_mapping/mapping.json \\
+            --expressions results/id0/capture/expressions.npz --style id1 \\
             --weights results/id0/project_blendshapes/weights.npz --out-dir results/id0/infer/transfer_id1
+
+    With a model trained with expression_basis, --expressions is required (the identity's own actuation basis)
+    and a style other than the identity's own brings that style's basis from the model's bases.npz.
     """
     from ..infer import InferConfig, animate, load_target, load_weights, parse_style, region_mask
     from ..io import InputError, load_npz
