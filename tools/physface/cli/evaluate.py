@@ -65,7 +65,8 @@ def identity_options(func):
         click.option("--mapping", multiple=True, required=True, help="mapping.pt per identity."),
         click.option("--mapping-meta", multiple=True, required=True, help="mapping.json per identity."),
         click.option("--expressions", multiple=True,
-                     help="capture/expressions.npz per identity (linear-rig retargeting)."),
+                     help="capture/expressions.npz per identity (the actuation bases of a model trained with "
+                          "expression_basis; the linear rig of the retargeting baseline)."),
         click.option("--transfer-truth", multiple=True, metavar="NAME=FILE",
                      help="Style-transfer truth (synthetic identities' transfer.npz) of identity NAME (repeat)."),
         click.option("--retarget-truth", multiple=True, metavar="NAME=FILE",
