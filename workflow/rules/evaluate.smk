@@ -19,6 +19,7 @@ rule evaluate_model:
         "benchmarks/evaluate_model/{model}.tsv"
     conda:
         "../envs/physface.yaml"
+    threads: 1
     resources:
         mem_mb=6000,
         runtime=60,
@@ -28,7 +29,8 @@ rule evaluate_model:
         seed=config["seed"],
     shell:
         "physface evaluate-model {params.args} --model {input.models[0]} --model-meta {input.model_metas[0]}"
-        " --name {wildcards.model} --seed {params.seed} --out-dir {params.out_dir} --no-progress 2> {log}"
+        " --name {wildcards.model} --seed {params.seed} --threads {threads} --out-dir {params.out_dir}"
+        " --no-progress 2> {log}"
 
 
 rule evaluate:

@@ -82,9 +82,10 @@ def identity_options(func):
 @click.option("--model", "models", multiple=True, required=True, help="NAME=model.pt (repeat per trained model).")
 @click.option("--model-meta", "model_metas", multiple=True, required=True, help="model.json, same order as --model.")
 @click.option("--out-dir", required=True, type=click.Path(file_okay=False), help="Output folder.")
+@click.option("--threads", type=int, default=1, show_default=True, help="Torch CPU threads.")
 @common_options
 def command(identities, hexmesh, embedding, capture, test, meta, weights, mapping, mapping_meta, models, model_metas,
-            expressions, transfer_truth, retarget_truth, out_dir, device, seed, progress):  # fmt: skip
+            expressions, transfer_truth, retarget_truth, out_dir, threads, device, seed, progress):  # fmt: skip
     """Evaluate every trained model on the held-out test sequences of the training identities.
 
     Writes table1.csv / table1.md (mean per-vertex error in mm, with the linear blendshape rig), errors.npz
@@ -98,7 +99,11 @@ def command(identities, hexmesh, embedding, capture, test, meta, weights, mappin
         physface evaluate --identity id0 --hexmesh ... --model CSWL=results/all/train_actuation/CSWL/model.pt \\
             --model-meta results/all/train_actuation/CSWL/model.json --out-dir results/all/evaluate
     """
+    import torch
+
     from ..evaluate import run_evaluation
+
+    torch.set_num_threads(threads)
 
     data, cross, rigs = load_inputs(identities, hexmesh, embedding, capture, test, meta, weights, mapping,
                                     mapping_meta, expressions, transfer_truth, retarget_truth)  # fmt: skip

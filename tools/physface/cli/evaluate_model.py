@@ -14,9 +14,11 @@ from .options import common_options
 @click.option("--model-meta", required=True, type=click.Path(dir_okay=False), help="Its model.json.")
 @click.option("--name", required=True, help="The model's name in the tables (e.g. CSWL, single-id0).")
 @click.option("--out-dir", required=True, type=click.Path(file_okay=False), help="Output folder.")
+@click.option("--threads", type=int, default=1, show_default=True, help="Torch CPU threads.")
 @common_options
 def command(identities, hexmesh, embedding, capture, test, meta, weights, mapping, mapping_meta, expressions,
-            transfer_truth, retarget_truth, model, model_meta, name, out_dir, device, seed, progress):  # fmt: skip
+            transfer_truth, retarget_truth, model, model_meta, name, out_dir, threads, device, seed,
+            progress):  # fmt: skip
     """Evaluate one trained model (what `physface evaluate` does per model), for `physface evaluate-report`.
 
     Writes evaluation.npz (frame_errors: per test frame of its training identities [mm]; codes, labels: the
@@ -30,7 +32,11 @@ def command(identities, hexmesh, embedding, capture, test, meta, weights, mappin
             --model-meta results/all/train_actuation/CSWL/model.json --name CSWL \\
             --out-dir results/all/evaluate/models/CSWL
     """
+    import torch
+
     from ..evaluate import evaluate_model, save_model_evaluation
+
+    torch.set_num_threads(threads)
 
     data, cross, rigs = load_inputs(identities, hexmesh, embedding, capture, test, meta, weights, mapping,
                                     mapping_meta, expressions, transfer_truth, retarget_truth)  # fmt: skip
