@@ -194,7 +194,14 @@ def infer_inputs(wildcards):
     ident, task = wildcards.identity, wildcards.task
     files = {
         k: identity_inputs(ident)[k]
-        for k in ("hexmesh", "embedding", "meta", "mapping", "mapping_meta", "expressions")
+        for k in (
+            "hexmesh",
+            "embedding",
+            "meta",
+            "mapping",
+            "mapping_meta",
+            "expressions",
+        )
     }
     trained = rules.finetune_contact if task == "finetuned" else rules.train_actuation
     files["model"] = expand(trained.output.model, model=INFER["model"])[0]
