@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 import torch
 from physface.layer import simulate, sym_from6
-from physface.networks import axis_angle_to_matrix
+from physface.networks import jaw_to_identity, rigid_from6
 from physface.simulate import rigid_transform
 from physface.train import SYM6_WEIGHTS, TrainConfig, Trainer, actuation_targets, load_identity
 
@@ -73,11 +73,7 @@ def main(run: Path, names: list[str]) -> None:
 
         b = p.weights[fr].double()
         e_rig, e_span = face_error(tr, sel, b), face_error(tr, sel, best)
-        lin = b @ p.jaw_basis.double()
-        T = torch.eye(4, dtype=torch.float64).repeat(len(sel), 1, 1)
-        T[:, :3, :3], T[:, :3, 3] = axis_angle_to_matrix(lin[:, :3]), lin[:, 3:]
-        F = torch.as_tensor(d.jaw_frame)
-        jaw = F @ T @ torch.linalg.inv(F)
+        jaw = jaw_to_identity(rigid_from6(b @ p.jaw_basis.double()), torch.as_tensor(d.jaw_frame))
         P = p.jaw_points
         e_jaw = float((rigid_transform(jaw, P) - rigid_transform(p.jaw_target[fr], P)).norm(dim=-1).mean())
         e_rest = float((P[None] - rigid_transform(p.jaw_target[fr], P)).norm(dim=-1).mean())

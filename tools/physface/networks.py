@@ -192,6 +192,15 @@ def axis_angle_to_matrix(w: torch.Tensor) -> torch.Tensor:
     return eye + a * K + b * (K @ K)
 
 
+def rigid_from6(v: torch.Tensor) -> torch.Tensor:
+    """(...,4,4) rigid transforms from N_B's 6 numbers (...,6): axis-angle rotation, translation."""
+    T = torch.zeros(*v.shape[:-1], 4, 4, dtype=v.dtype, device=v.device)
+    T[..., :3, :3] = axis_angle_to_matrix(v[..., :3])
+    T[..., :3, 3] = v[..., 3:]
+    T[..., 3, 3] = 1.0
+    return T
+
+
 class ConstraintGenerator(nn.Module):
     """Blendweights b (T,K) + identity index -> modulation m, actuation field and jaw transform."""
 
@@ -243,11 +252,7 @@ class ConstraintGenerator(nn.Module):
         out = self.jaw(z)
         if offset is not None:
             out = out + offset.to(out)
-        T = torch.zeros(*out.shape[:-1], 4, 4, dtype=out.dtype, device=out.device)
-        T[..., :3, :3] = axis_angle_to_matrix(out[..., :3])
-        T[..., :3, 3] = out[..., 3:]
-        T[..., 3, 3] = 1.0
-        return T
+        return rigid_from6(out)
 
     def lipschitz_loss(self) -> torch.Tensor:
         """Eq. 6 per sub-network, summed: sum over {expression, style, modulation, actuation, jaw} of

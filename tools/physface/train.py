@@ -281,14 +281,15 @@ class _Prepared:
         self.basis = None  # (K,n,6) float32: the actuation basis a*_k (expression_basis), in the network's frame
         self.jaw_basis = None  # (K,6) float32: the expressions' jaw transforms (axis-angle, translation; jaw frame)
         if cfg.expression_basis:
-            self.jaw_basis = torch.as_tensor(jaw_twists(data), dtype=torch.float32, device=device)
-        if cfg.expression_basis and self.sim is not None:
-            self.basis = expression_basis(data, self.bones, self.R, cfg)
-        elif cfg.expression_basis:  # displacement variant: the expressions' face displacements (K,V,3)
             if data.expressions is None:
-                raise ValueError(f"identity {data.name}: expression_basis needs its static expressions")
-            self.basis = torch.as_tensor(data.expressions[0], dtype=torch.float32, device=device) - \
-                self.neutral.to(torch.float32)[None]  # fmt: skip
+                raise ValueError(f"identity {data.name}: expression_basis needs its static expressions "
+                                 "(expressions.npz)")  # fmt: skip
+            self.jaw_basis = torch.as_tensor(jaw_twists(data), dtype=torch.float32, device=device)
+            if self.sim is not None:
+                self.basis = expression_basis(data, self.bones, self.R, cfg)
+            else:  # displacement variant: the expressions' face displacements (K,V,3)
+                self.basis = torch.as_tensor(data.expressions[0], dtype=torch.float32, device=device) - \
+                    self.neutral.to(torch.float32)[None]  # fmt: skip
         self.contact = self.contact_cache = None
         if cfg.contact is not None and self.sim is not None:
             from .contact import ContactConfig, ContactSolver
@@ -308,13 +309,16 @@ SYM6_WEIGHTS = (1.0, 1.0, 1.0, 2.0, 2.0, 2.0)
 
 def actuation_targets(mesh, x: np.ndarray, R: torch.Tensor | None, cfg: TrainConfig, chunk: int = 16):
     """Regression targets of the physics-informed start: (T,n,6) float32 ``A* - I`` at the query points, in the
-    frame the network answers in (``R A* R^T`` with the warp, Eq. 3 inverted), and the count of clamped points."""
+    frame the network answers in (``R A* R^T`` with the warp, Eq. 3 inverted; on R's device), and the count of
+    clamped points."""
     from .inversion import stretch_targets
 
     out, clamped = [], 0
+    device = "cpu" if R is None else R.device
     idx = torch.tensor([[0, 0], [1, 1], [2, 2], [1, 2], [0, 2], [0, 1]])
     for s in range(0, len(x), chunk):
-        A, c = stretch_targets(mesh, torch.as_tensor(x[s : s + chunk]), cfg.fit_min_stretch, cfg.fit_max_stretch)
+        xs = torch.as_tensor(x[s : s + chunk], device=device)
+        A, c = stretch_targets(mesh, xs, cfg.fit_min_stretch, cfg.fit_max_stretch)
         A = A.reshape(A.shape[0], -1, 3, 3)
         if R is not None:
             Rd = R.to(A.dtype)
@@ -327,11 +331,10 @@ def actuation_targets(mesh, x: np.ndarray, R: torch.Tensor | None, cfg: TrainCon
 
 def jaw_twists(data: IdentityData) -> np.ndarray:
     """The static expressions' mandible transforms in the jaw frame as N_B's 6 numbers (axis-angle, translation):
-    (K,6). Blended by the blendweights they are the jaw's linear rig (expression_basis)."""
+    (K,6). Blended by the blendweights they are the jaw's linear rig (expression_basis; ``data.expressions``
+    given)."""
     from scipy.spatial.transform import Rotation
 
-    if data.expressions is None:
-        raise ValueError(f"identity {data.name}: expression_basis needs its static expressions (expressions.npz)")
     F = np.asarray(data.jaw_frame, np.float64)
     local = np.linalg.inv(F)[None] @ data.expressions[1] @ F[None]
     return np.concatenate([Rotation.from_matrix(local[:, :3, :3]).as_rotvec(), local[:, :3, 3]], axis=1)
@@ -339,11 +342,10 @@ def jaw_twists(data: IdentityData) -> np.ndarray:
 
 def expression_basis(data: IdentityData, bones, R: torch.Tensor | None, cfg: TrainConfig) -> torch.Tensor:
     """The actuation basis (K,n,6) float32 of an identity: ``A*_k - I`` at its query points (in the network's frame),
-    A*_k inverted from the lattice fitted to its k-th static expression (one factorization, K solves)."""
+    A*_k inverted from the lattice fitted to its k-th static expression (one factorization, K solves; on R's
+    device; ``data.expressions`` given)."""
     from .inversion import InversionConfig, fit_lattice
 
-    if data.expressions is None:
-        raise ValueError(f"identity {data.name}: expression_basis needs its static expressions (expressions.npz)")
     face, mandible = data.expressions
     mesh = data.hexmesh
     W = data.embedding["face"].matrix(mesh.hexes, mesh.n_nodes)
@@ -352,7 +354,7 @@ def expression_basis(data: IdentityData, bones, R: torch.Tensor | None, cfg: Tra
     basis, clamped = actuation_targets(mesh, fit["x"], R, cfg)
     log.info("identity %s: actuation basis of %d expressions (fit %.4f mm mean, %d Gauss points clamped)",
              data.name, len(face), fit["face_error_mm"].mean(), clamped)  # fmt: skip
-    return basis.to(R.device if R is not None else "cpu")
+    return basis
 
 
 class Trainer:
@@ -870,7 +872,8 @@ def save_bases(path, bases: dict) -> None:
 
 
 def load_bases(path, names: list[str], n_expressions: int) -> dict:
-    """The file of :func:`save_bases`, checked: name -> (X (n,3), basis (K,n,6)) float32 tensors."""
+    """The file of :func:`save_bases`, checked: name -> (X (n,3), basis (K,n,c), jaw basis (K,6)) float32
+    tensors."""
     from .io import InputError, load_npz
 
     d = load_npz(path, required=("names",))
