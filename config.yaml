@@ -169,3 +169,4 @@ infer:
     dhat_mm: 0.2
     friction: 0.0
   paralysis_strength: 1.0         # actuation blend to identity inside a paralysis region
+  allow_unconverged: false        # keep IPC frames that miss the contact tolerance (recorded) instead of stopping

@@ -107,3 +107,23 @@ def test_contact_adjoint_matches_finite_differences():
     A2 = Ab.clone().requires_grad_(True)
     (w * simulate(sim, A2)).sum().backward()
     assert abs(float((A2.grad * dA).sum()) - fd) > 1e-2 * abs(fd)
+
+
+def test_an_unconverged_contact_solve_is_never_used_silently():
+    """One Newton iteration cannot reach rtol 1e-10 with the blocks pressed together: the sequence solve stops
+    naming the frame, the differentiable layer refuses to return (no gradient through a non-equilibrium), and
+    only an explicit raise_on_failure=False returns the frame, marked unconverged."""
+    from physface.contact import solve_sequence
+    from physface.layer import simulate_contact
+    from physface.sim import ConvergenceError
+
+    sim, A, W, faces = _pushing_blocks()
+    solver = ContactSolver(sim, W, faces, ContactConfig(dhat_mm=0.1, rtol=1e-10, max_iter=1))
+    with pytest.raises(ConvergenceError, match="contact solve failed for 1 frame.*frame 0"):
+        solve_sequence(solver, A, None, sim.mesh.nodes)
+    with pytest.raises(ConvergenceError, match="frame 0"):
+        simulate_contact(solver, A.clone().requires_grad_(True), None, sim.mesh.nodes[None])
+    x, stats = solve_sequence(solver, A, None, sim.mesh.nodes, raise_on_failure=False)
+    assert [s.converged for s in stats] == [False] and stats[0].residual > 1e-10
+    good = ContactSolver(sim, W, faces, ContactConfig(dhat_mm=0.1, rtol=1e-6))
+    assert all(s.converged for s in solve_sequence(good, A, None, sim.mesh.nodes)[1])

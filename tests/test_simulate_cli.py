@@ -83,6 +83,8 @@ def test_simulate_cli_rejects_bad_input(tmp_path):
         "wrong_shape": ({"A": np.zeros((2, H + 1, 8, 3, 3))}, "must be"),
         "nan": ({"A": np.full((1, H, 8, 3, 3), np.nan)}, "NaN"),
         "asym": ({"A": np.broadcast_to(np.arange(9.0).reshape(3, 3), (1, H, 8, 3, 3)).copy()}, "symmetric"),
+        "inverted": ({"A": np.broadcast_to(np.diag([1.0, 1.0, -0.5]), (2, H, 8, 3, 3)).copy()},
+                     "but has eigenvalues <= 0 (down to -0.5) in frames [0, 1]"),
     }
     for name, (arrays, msg) in cases.items():
         path = tmp_path / f"{name}.npz"
@@ -91,13 +93,21 @@ def test_simulate_cli_rejects_bad_input(tmp_path):
         assert r.exit_code != 0 and msg in r.output and name in r.output, r.output
         assert not (tmp_path / "sim.npz").exists()
     r = CliRunner().invoke(main, [*base, "--actuation", str(tmp_path / "missing.npz")])
-    assert r.exit_code != 0 and "missing.npz" in r.output and "not found" in r.output
+    assert r.exit_code == 2 and "missing.npz" in r.output and "does not exist" in r.output
     save_npz(tmp_path / "A.npz", {"A": np.broadcast_to(np.eye(3), (2, H, 8, 3, 3)).copy()})
     save_npz(tmp_path / "badjaw.npz", {"transforms": np.zeros((2, 4, 4))})
     r = CliRunner().invoke(main, [*base, "--actuation", str(tmp_path / "A.npz"), "--jaw", str(tmp_path / "badjaw.npz")])
     assert r.exit_code != 0 and "not rigid" in r.output
     r = CliRunner().invoke(main, [*base, "--actuation", str(tmp_path / "A.npz"), "--config", '{"bogus": 1}'])
     assert r.exit_code != 0 and "bogus" in r.output
+    # a frame the solver cannot finish: one sentence naming the actuation file and the frames, nothing written
+    A = np.broadcast_to(np.eye(3), (2, H, 8, 3, 3)).copy()
+    A[:, :, :, 0, 0] = 1.3
+    save_npz(tmp_path / "hard.npz", {"A": A})
+    r = CliRunner().invoke(main, [*base, "--actuation", str(tmp_path / "hard.npz"), "--config",
+                                  '{"max_iter": 1, "rtol": 1e-12}'])  # fmt: skip
+    assert r.exit_code == 1 and "hard.npz" in r.output and "frame 0" in r.output, r.output
+    assert "Traceback" not in r.output and "nothing was written" in r.output
     assert not (tmp_path / "sim.npz").exists()
 
 

@@ -364,3 +364,15 @@ def test_bad_expressions_name_the_file(tmp_path):
     with pytest.raises(InputError, match="NaN"):
         load_expressions(path, 10, 3)
     assert load_expressions(None, 10, 3) is None
+
+
+def test_a_corrupt_checkpoint_names_the_file_and_the_remedy(identities, tmp_path):
+    """The checkpoint is read before any step: a truncated one is one sentence, and nothing else is written."""
+    from physface.io import InputError
+    from physface.train import run_training
+
+    (tmp_path / "ck.pt").write_bytes(b"PK\x03\x04 truncated")
+    with pytest.raises(InputError, match="ck.pt: is not a readable checkpoint .*delete it to start afresh"):
+        run_training(identities, _config(steps=1), "cpu", tmp_path / "m.pt", tmp_path / "m.json",
+                     tmp_path / "log.json", tmp_path / "ck.pt")  # fmt: skip
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ck.pt"]

@@ -297,3 +297,24 @@ def test_ict_head_with_artisynth_bones():
     for name in ("skull", "mandible"):
         r = report.surfaces[name]
         assert 0.2 * r["n_vertices"] < r["n_attached"] < r["n_vertices"], msg
+
+
+def test_tissue_that_no_bone_holds_is_reported_and_refused_by_the_simulator(caplog):
+    """Two separate blocks of tissue, a bone inside one only: voxelize reports the piece no bone holds (a real
+    head's neck or slivers may be meant for fixed nodes), and a simulator held by the bones alone refuses it with
+    one sentence (a singular problem) instead of failing in the factorization."""
+    from physface.sim import ShapeTargetingSim, SingularLattice
+    from physface.simulate import BoneAttachment
+
+    a = box_surface((6.0, 6.0, 6.0))
+    b = box_surface((6.0, 6.0, 6.0), corner=(20.0, 0.0, 0.0))
+    bone = box_surface((2.0, 2.0, 2.0), corner=(2.0, 2.0, 2.0))
+    with caplog.at_level("WARNING"):
+        mesh, emb, report = voxelize(concat_surfaces(a, b), bone, None, VoxelizeConfig(spacing_mm=2.0),
+                                     paths={"face": "two.obj"})  # fmt: skip
+    assert (report.n_components, report.n_unanchored_pieces, report.n_unanchored_hexes) == (2, 1, 27)
+    assert "two.obj: 1 of 2 pieces of tissue (27 hexes; largest 27) touch no bone (skull)" in caplog.text
+    with pytest.raises(SingularLattice, match="1 of 2 lattice pieces have neither fixed nodes nor bone"):
+        ShapeTargetingSim(mesh, attachment=BoneAttachment.from_embedding(mesh, emb).W)
+    _, _, report = voxelize(a, bone, None, VoxelizeConfig(spacing_mm=2.0))
+    assert (report.n_components, report.n_unanchored_pieces) == (1, 0)

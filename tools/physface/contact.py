@@ -24,6 +24,7 @@ import scipy.sparse as sp
 import torch
 
 from .config import build_config
+from .io import InputError
 from .sim import ConvergenceError, Equilibrium, ShapeTargetingSim
 
 log = logging.getLogger("physface.contact")
@@ -152,8 +153,9 @@ class ContactSolver:
         Ac, p = sim._prepare(A, bone_targets)
         x = np.array(x0, dtype=np.float64)
         if self.has_intersections(x):
-            raise ValueError("the start state of the contact solve intersects itself; start from a collision-free "
-                             "state (the previous frame's result or the rest shape)")  # fmt: skip
+            raise InputError(None, "the contact surface (the lip region) intersects itself where the contact solve "
+                                   "starts; IPC needs a collision-free start (check the lip mask on the rest face, "
+                                   "or run without IPC)")  # fmt: skip
         rest = sim.rest[None]
         ref = float(sim.local_step(rest, Ac, p)[4].norm().clamp_min(sim.gradient_floor))
 
@@ -211,8 +213,9 @@ class ContactSolver:
                     accepted = True
                     break
                 step *= 0.5
-            if not accepted:
-                log.debug("contact: line search stalled at iteration %d (residual %.3g)", it, res)
+            if not accepted:  # the caller decides (converged is False): raise, or record the frame as unconverged
+                log.info("contact: line search stalled at iteration %d (residual %.3g > rtol %.3g)", it, res,
+                         cfg.rtol)  # fmt: skip
                 break
             x, P, collisions, E, gE, F, R = xn, Pn, cn, En, gEn, Fn, Rn
             if cfg.barrier_stiffness is None and len(collisions):
@@ -305,8 +308,11 @@ class ContactSolver:
 
 
 def solve_sequence(solver: ContactSolver, A: torch.Tensor, bone_targets: torch.Tensor | None, x0: np.ndarray,
-                   raise_on_failure: bool = False, progress: bool = False):  # fmt: skip
-    """Frames one after another, each started from the previous result. Returns nodes (T,N,3) and stats."""
+                   raise_on_failure: bool = True, progress: bool = False):  # fmt: skip
+    """Frames one after another, each started from the previous result. Returns nodes (T,N,3) and stats.
+
+    A frame that misses the contact tolerance raises ConvergenceError naming it, unless ``raise_on_failure`` is
+    False (then its stats say ``converged=False`` and the caller must record it)."""
     from tqdm.auto import tqdm
 
     out, stats = [], []

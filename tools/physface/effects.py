@@ -15,6 +15,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from .infer import region_mask
+from .io import InputError
 
 
 def vertex_normals(V: np.ndarray, F: np.ndarray) -> np.ndarray:
@@ -84,7 +85,7 @@ def osteotomy_effect(face_ost: np.ndarray, face_ref: np.ndarray, jaw_ost: np.nda
     d_rest = np.sqrt(igl.point_mesh_squared_distance(neutral, V, F)[0])
     chin = d_rest < chin_mm
     if not chin.any():
-        raise ValueError(f"no face vertex lies within {chin_mm} mm of the mandible")
+        raise InputError(None, f"no face vertex lies within {chin_mm} mm of the mandible")
     Vs = about + scale * (V - about)
     d_ref, d_ost, bone_shift = [], [], []
     for t in range(len(face_ref)):
@@ -111,15 +112,14 @@ def lip_halves(neutral: np.ndarray, lip_mask: np.ndarray) -> tuple[np.ndarray, n
 
 def _load_run(folder) -> tuple[dict, dict, dict | None]:
     """report.json, anim.npz and (when written) anim_noipc.npz of one ``physface infer`` output folder."""
-    import json
     from pathlib import Path
 
-    from .io import InputError, load_npz
+    from .io import InputError, load_json, load_npz
 
     folder = Path(folder)
     if not (folder / "report.json").is_file():
         raise InputError(folder / "report.json", "file not found (not a physface infer output folder)")
-    report = json.loads((folder / "report.json").read_text())
+    report = load_json(folder / "report.json", what="infer report")
     anim = load_npz(folder / "anim.npz", required=("face", "faces", "jaw", "neutral"))
     noipc = load_npz(folder / "anim_noipc.npz") if (folder / "anim_noipc.npz").is_file() else None
     return report, anim, noipc
@@ -197,7 +197,8 @@ def summary_markdown(summary: dict) -> str:
         return fmt.format(d) if isinstance(d, float) else str(d)
 
     out = ["| Identity | Task | Frames | Intersecting frames (capture / no IPC / IPC) | s per frame (no IPC / IPC) "
-           "| Error mm (no IPC / IPC) | Min distance mm |", "|---|---|---|---|---|---|---|"]  # fmt: skip
+           "| Error mm (no IPC / IPC) | Min distance mm | Unconverged IPC frames |",
+           "|---|---|---|---|---|---|---|---|"]  # fmt: skip
     for name, s in summary.items():
         for task in TASKS:
             if task not in s:
@@ -208,7 +209,8 @@ def summary_markdown(summary: dict) -> str:
                        f"{get(r, 'noipc', 'intersecting_frames')} / {get(r, 'ipc', 'intersecting_frames')} | "
                        f"{get(r, 'noipc', 'seconds_per_frame')} / {get(r, 'ipc', 'seconds_per_frame')} | "
                        f"{get(r, 'noipc', 'error_mm')} / {get(r, 'ipc', 'error_mm')} | "
-                       f"{get(r, 'ipc', 'min_distance_mm', fmt='{:.4f}')} |")  # fmt: skip
+                       f"{get(r, 'ipc', 'min_distance_mm', fmt='{:.4f}')} | "
+                       f"{get(r, 'ipc', 'unconverged_frames')} |")  # fmt: skip
     out += ["", "| Identity | Error mm before IPC (a) | with IPC (b) | fine-tuned with IPC (c) |", "|---|---|---|---|"]
     for name, s in summary.items():
         f = s.get("fig16", {})

@@ -15,23 +15,22 @@ from dataclasses import replace
 import numpy as np
 import torch
 
-from .train import IdentityData, TrainConfig, Trainer
+from .train import IdentityData, Trainer
 
 log = logging.getLogger("physface.evaluate")
 
 
 def load_model(model_path, meta_path, identities: list[IdentityData], device="cpu") -> Trainer:
     """A trained model, wrapped in a Trainer over ``identities`` (the training identities, in training order)."""
-    import json
-    from pathlib import Path
 
-    from .io import InputError
+    from .io import InputError, load_json
+    from .train import _model_config
 
-    meta = json.loads(Path(meta_path).read_text())
+    meta = load_json(meta_path, ("config", "network", "identities"), what="model sidecar (model.json)")
     names = [d.name for d in identities]
     if names != meta["identities"]:
         raise InputError(meta_path, f"model trained on {meta['identities']}, evaluation given {names}")
-    cfg = TrainConfig.from_dict(meta["config"])
+    cfg = _model_config(meta, meta_path)
     tr = Trainer(identities, cfg.for_evaluation(), device=device)
     try:
         tr.model.load_state_dict(torch.load(model_path, map_location=tr.device, weights_only=True))
@@ -168,10 +167,10 @@ def evaluate_model(name: str, model_path, meta_path, identities: dict, device="c
     rigs : see :func:`cross_identity`. Returns {name, identities (trained on), frame_errors (T_all,) [mm],
     codes (n*S, M) and labels (n*S,) (multi-identity models; else None), cross (list of cross-identity rows)}.
     """
-    import json
-    from pathlib import Path
 
-    meta = json.loads(Path(meta_path).read_text())
+    from .io import load_json
+
+    meta = load_json(meta_path, ("config", "network", "identities"), what="model sidecar (model.json)")
     trained_on = meta["identities"]
     missing = [n for n in trained_on if n not in identities]
     if missing:
@@ -200,29 +199,28 @@ def save_model_evaluation(result: dict, out_dir) -> None:
     import json
     from pathlib import Path
 
-    from .io import atomic_path, save_npz
+    from .io import atomic_path, outputs_together, save_npz
 
     out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
     arrays = {"frame_errors": result["frame_errors"]}
     if result["codes"] is not None:
         arrays.update(codes=result["codes"], labels=result["labels"])
-    save_npz(out_dir / "evaluation.npz", arrays)
-    with atomic_path(out_dir / "evaluation.json") as tmp:
-        tmp.write_text(json.dumps({k: result[k] for k in ("name", "identities", "cross")}, indent=1))
+    with outputs_together():
+        save_npz(out_dir / "evaluation.npz", arrays)
+        with atomic_path(out_dir / "evaluation.json") as tmp:
+            tmp.write_text(json.dumps({k: result[k] for k in ("name", "identities", "cross")}, indent=1))
 
 
 def load_model_evaluation(folder) -> dict:
     """The result of :func:`save_model_evaluation`."""
-    import json
     from pathlib import Path
 
-    from .io import InputError, load_npz
+    from .io import InputError, load_json, load_npz
 
     folder = Path(folder)
     if not (folder / "evaluation.json").is_file():
         raise InputError(folder / "evaluation.json", "file not found (not an evaluate-model output folder)")
-    meta = json.loads((folder / "evaluation.json").read_text())
+    meta = load_json(folder / "evaluation.json", ("name", "identities", "cross"), what="evaluation.json")
     arr = load_npz(folder / "evaluation.npz", required=("frame_errors",))
     return {**meta, "frame_errors": arr["frame_errors"], "codes": arr.get("codes"), "labels": arr.get("labels")}
 
@@ -234,7 +232,7 @@ def write_report(results: list[dict], rig_residuals: dict[str, np.ndarray], out_
     import json
     from pathlib import Path
 
-    from .io import atomic_path, save_npz
+    from .io import atomic_path, outputs_together, save_npz
 
     out_dir = Path(out_dir)
     rig_frames = np.concatenate(list(rig_residuals.values()))
@@ -248,23 +246,23 @@ def write_report(results: list[dict], rig_residuals: dict[str, np.ndarray], out_
             scores[r["name"]] = disentanglement(r["codes"], r["labels"], seed=seed)
             embeddings[r["name"]] = (tsne(r["codes"], seed=seed), r["labels"])
         cross += r["cross"]
-    out_dir.mkdir(parents=True, exist_ok=True)
-    with atomic_path(out_dir / "table1.csv") as tmp:
-        tmp.write_text("method,vertex_error_mm\n" + "".join(f"{n},{v:.6f}\n" for n, v in rows))
-    with atomic_path(out_dir / "table1.md") as tmp:
-        tmp.write_text(
-            "| Methods | Vertex Error (mm) |\n|---|---|\n" + "".join(f"| {n} | {v:.4f} |\n" for n, v in rows)
-            + _cross_markdown(cross)
-        )
-    cols = ["model", "task", "target", "source", "frames", "error_mm", "own_style_error_mm", "style_gap_mm",
-            "rig_error_mm"]  # fmt: skip
-    with atomic_path(out_dir / "cross_identity.csv") as tmp:
-        fmt = lambda v: "" if v is None else (f"{v:.6f}" if isinstance(v, float) else str(v))  # noqa: E731
-        tmp.write_text(",".join(cols) + "\n" + "".join(",".join(fmt(r.get(c)) for c in cols) + "\n" for r in cross))
-    save_npz(out_dir / "errors.npz", {f"frames_{k}": v for k, v in per_frame.items()})
-    with atomic_path(out_dir / "disentanglement.json") as tmp:
-        tmp.write_text(json.dumps(scores, indent=2))
-    _plots(per_frame, embeddings, out_dir)
+    with outputs_together():  # every report file or none
+        with atomic_path(out_dir / "table1.csv") as tmp:
+            tmp.write_text("method,vertex_error_mm\n" + "".join(f"{n},{v:.6f}\n" for n, v in rows))
+        with atomic_path(out_dir / "table1.md") as tmp:
+            tmp.write_text(
+                "| Methods | Vertex Error (mm) |\n|---|---|\n" + "".join(f"| {n} | {v:.4f} |\n" for n, v in rows)
+                + _cross_markdown(cross)
+            )
+        cols = ["model", "task", "target", "source", "frames", "error_mm", "own_style_error_mm", "style_gap_mm",
+                "rig_error_mm"]  # fmt: skip
+        with atomic_path(out_dir / "cross_identity.csv") as tmp:
+            fmt = lambda v: "" if v is None else (f"{v:.6f}" if isinstance(v, float) else str(v))  # noqa: E731
+            tmp.write_text(",".join(cols) + "\n" + "".join(",".join(fmt(r.get(c)) for c in cols) + "\n" for r in cross))
+        save_npz(out_dir / "errors.npz", {f"frames_{k}": v for k, v in per_frame.items()})
+        with atomic_path(out_dir / "disentanglement.json") as tmp:
+            tmp.write_text(json.dumps(scores, indent=2))
+        _plots(per_frame, embeddings, out_dir)
     return {"table": rows, "disentanglement": scores, "cross_identity": cross}
 
 

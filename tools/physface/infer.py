@@ -22,9 +22,14 @@ from tqdm.auto import tqdm
 
 from .config import build_config
 from .contact import ContactConfig, ContactSolver
+from .io import InputError
+from .sim import ConvergenceError
 from .train import Trainer
 
 log = logging.getLogger("physface.infer")
+
+WEIGHTS_REFUSED = (-1.0, 2.0)
+"""Blendweights outside this range can only be a mistake (percent, or another rig's scale) and are refused."""
 
 REGIONS = ("left", "right", "upper", "lower")
 
@@ -39,6 +44,9 @@ class InferConfig:
     """ContactConfig fields for the IPC solve (dhat_mm, friction, ...)."""
     paralysis_strength: float = 1.0
     """Blend of the actuation towards identity inside the paralysis region (1: fully paralysed)."""
+    allow_unconverged: bool = False
+    """Keep IPC frames that miss the contact tolerance (recorded as unconverged in anim.npz and report.json)
+    instead of stopping with an error naming the frame."""
 
     @classmethod
     def from_dict(cls, d: dict | None) -> InferConfig:
@@ -87,7 +95,7 @@ def lip_submesh(faces: np.ndarray, lip_mask: np.ndarray) -> tuple[np.ndarray, np
     """The face triangles wholly in the lip mask, reindexed (Fc,3) int32, and the face vertices they use (Vc,)."""
     tri = faces[lip_mask[faces].all(axis=1)]
     if len(tri) == 0:
-        raise ValueError("the lip mask holds no whole triangle of the face")
+        raise InputError(None, "the lip mask holds no whole triangle of the face")
     used = np.unique(tri)
     remap = np.full(len(lip_mask), -1)
     remap[used] = np.arange(len(used))
@@ -120,7 +128,7 @@ def animate(trainer: Trainer, weights: np.ndarray, style: torch.Tensor, cfg: Inf
     :func:`jaw_closing` to press the lips together)."""
     p = trainer.ids[0]
     if p.sim is None:
-        raise ValueError("the displacement variant has no physics to run inference with")
+        raise InputError(None, "the displacement variant has no physics to run inference with")
     T = len(weights)
     W = torch.as_tensor(weights, dtype=torch.float32)
     S = style.expand(T, -1)
@@ -158,7 +166,7 @@ def animate(trainer: Trainer, weights: np.ndarray, style: torch.Tensor, cfg: Inf
                                  stats={"iterations": np.array(its), "seconds": np.array(secs)}, jaw=jaws)  # fmt: skip
         if ipc:
             if lip_mask is None:
-                raise ValueError("IPC needs the lip mask (capture meta.npz)")
+                raise InputError(None, "IPC needs the lip mask (capture meta.npz)")
             Wf = p.data.embedding["face"].matrix(p.data.hexmesh.hexes, p.sim.N)
             Wc, tri, _ = lip_proxy(Wf, p.data.faces, lip_mask)
             solver = ContactSolver(p.sim, Wc, tri, ContactConfig.from_dict(cfg.contact))
@@ -167,6 +175,10 @@ def animate(trainer: Trainer, weights: np.ndarray, style: torch.Tensor, cfg: Inf
             for t in tqdm(range(T), desc="infer ipc", disable=not progress):
                 A, _, targets = drive(slice(t, t + 1))
                 x_new, stats = solver.solve(A, targets, x_prev, x_prev=x_prev)
+                if not stats.converged and not cfg.allow_unconverged:
+                    raise ConvergenceError("IPC contact solve", [t], [stats.residual])
+                if not stats.converged:
+                    log.warning("frame %d: IPC contact solve unconverged (residual %.3g), kept", t, stats.residual)
                 xs.append(x_new)
                 st.append(stats)
                 x_prev = x_new
@@ -242,6 +254,12 @@ def load_weights(path, key: str | None, n_expressions: int) -> np.ndarray:
         raise InputError(path, f"{key} must be (T,{n_expressions}) for this model, got {w.shape}")
     if len(w) == 0 or not np.isfinite(w).all():
         raise InputError(path, f"{key} is empty or holds NaN")
+    lo, hi = float(w.min()), float(w.max())
+    if lo < WEIGHTS_REFUSED[0] or hi > WEIGHTS_REFUSED[1]:
+        raise InputError(path, f"{key} lie in [{lo:.3g}, {hi:.3g}], far outside [0, 1] (percent instead of "
+                               "fractions?)")  # fmt: skip
+    if lo < -0.05 or hi > 1.05:
+        log.warning("%s: %s lie in [%.3g, %.3g], beyond [0, 1]: the model extrapolates", path, key, lo, hi)
     return w
 
 
@@ -254,7 +272,7 @@ def apply_osteotomy(trainer: Trainer, scale: float, about: np.ndarray) -> float:
 
     p = trainer.ids[0]
     if p.bones is None or not p.bones.jaw_mask.any():
-        raise ValueError("the identity has no attached mandible vertices to reshape")
+        raise InputError(None, "the identity has no attached mandible vertices to reshape")
     rest = p.bones.rest.copy()
     moved = scale_mandible(rest[p.bones.jaw_mask], scale, np.asarray(about, np.float64))
     shift = float(np.linalg.norm(moved - rest[p.bones.jaw_mask], axis=1).mean())

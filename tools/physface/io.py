@@ -10,6 +10,7 @@ import os
 import tempfile
 from collections.abc import Iterable, Mapping
 from contextlib import contextmanager
+from contextvars import ContextVar
 from pathlib import Path
 
 import numpy as np
@@ -26,22 +27,113 @@ class InputError(ValueError):
         super().__init__(f"{self.path}: {problem}" if self.path else problem)
 
 
-@contextmanager
-def atomic_path(path: str | os.PathLike, suffix: str | None = None):
-    """Yield a temporary path next to ``path``; rename it onto ``path`` only if the block succeeds.
+class _OutputGroup:
+    """Outputs committed together (:func:`outputs_together`): temporaries waiting for their rename, and the
+    folders made for them (removed again, when left empty, if the group fails)."""
 
-    A failure leaves neither a partial file nor the temporary behind.
+    def __init__(self):
+        self.pending: list[tuple[str, Path]] = []
+        self.made: list[Path] = []
+
+    def commit(self) -> None:
+        for tmp, path in self.pending:
+            os.replace(tmp, path)
+        self.pending.clear()
+
+    def abort(self) -> None:
+        for tmp, _ in self.pending:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+        self.pending.clear()
+        _remove_empty(self.made)
+
+
+_GROUP: ContextVar[_OutputGroup | None] = ContextVar("physface_output_group", default=None)
+
+
+@contextmanager
+def outputs_together():
+    """Every :func:`atomic_path` (and so :func:`save_npz`) inside the block renames its file only when the whole
+    block succeeds: a stage's outputs appear together or not at all, and folders made for them are removed again
+    when the block fails. Nested blocks join the outer one."""
+    if _GROUP.get() is not None:
+        yield
+        return
+    group = _OutputGroup()
+    token = _GROUP.set(group)
+    try:
+        yield
+    except BaseException:
+        group.abort()
+        raise
+    finally:
+        _GROUP.reset(token)
+    group.commit()
+
+
+def _file_mode() -> int:
+    """The mode a plain ``open(path, "w")`` would give a new file under the current umask."""
+    mask = os.umask(0)
+    os.umask(mask)
+    return 0o666 & ~mask
+
+
+def _make_folder(folder: Path, target: Path) -> list[Path]:
+    """Make ``folder`` (and its parents); the folders made, outermost first. InputError naming ``target``."""
+    missing = []
+    f = folder
+    while not f.exists() and f != f.parent:
+        missing.append(f)
+        f = f.parent
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(target, f"cannot create its folder {folder} ({exc.strerror or exc})") from exc
+    return missing[::-1]
+
+
+def _remove_empty(folders: list[Path]) -> None:
+    for f in reversed(folders):
+        try:
+            f.rmdir()
+        except OSError:
+            pass
+
+
+@contextmanager
+def atomic_path(path: str | os.PathLike, suffix: str | None = None, alone: bool = False):
+    """Yield a temporary path next to ``path``; rename it onto ``path`` only if the block succeeds (inside
+    :func:`outputs_together`, only when that whole block succeeds, unless ``alone``: a checkpoint must land at
+    once).
+
+    A failure leaves neither a partial file nor the temporary behind, nor a folder made for it. The file gets the
+    mode of an ordinary new file (the umask applies). A folder that cannot be made or written is an InputError
+    naming ``path``.
     """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=suffix or path.suffix)
+    group = None if alone else _GROUP.get()
+    made = _make_folder(path.parent, path)
+    if group is not None:
+        group.made += made
+    try:
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=suffix or path.suffix)
+    except OSError as exc:
+        if group is None:
+            _remove_empty(made)
+        raise InputError(path, f"cannot write in its folder ({exc.strerror or exc})") from exc
     os.close(fd)
+    os.chmod(tmp, _file_mode())
     try:
         yield Path(tmp)
-        os.replace(tmp, path)
+        if group is None:
+            os.replace(tmp, path)
+        else:
+            group.pending.append((tmp, path))
     except BaseException:
         if os.path.exists(tmp):
             os.unlink(tmp)
+        if group is None:
+            _remove_empty(made)
         raise
 
 
@@ -70,6 +162,25 @@ def load_npz(path: str | os.PathLike, required: Iterable[str] = ()) -> dict[str,
     missing = [k for k in required if k not in data]
     if missing:
         raise InputError(path, f"missing key(s) {', '.join(missing)}")
+    return data
+
+
+def load_json(path: str | os.PathLike, required: Iterable[str] = (), what: str = "JSON file") -> dict:
+    """Load a JSON object, checking that the file exists, parses and holds the ``required`` keys."""
+    import json
+
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(path, "file not found")
+    try:
+        data = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise InputError(path, f"not a readable {what} ({exc})") from exc
+    if not isinstance(data, dict):
+        raise InputError(path, f"not a {what} (expected a JSON object)")
+    missing = [k for k in required if k not in data]
+    if missing:
+        raise InputError(path, f"not a {what}: missing key(s) {', '.join(missing)}")
     return data
 
 

@@ -87,6 +87,10 @@ class _ContactFunction(torch.autograd.Function):
             states.append(st.state)
             st.state = None
             stats.contact.append(st)
+            if not st.converged:  # no gradient through a non-equilibrium
+                from .sim import ConvergenceError
+
+                raise ConvergenceError("contact solve", [t], [st.residual])
         stats.seconds_forward += time.perf_counter() - t0
         ctx.solver, ctx.states, ctx.stats = solver, states, stats
         ctx.has_p = bone_targets is not None
@@ -100,6 +104,10 @@ class _ContactFunction(torch.autograd.Function):
         for t, state in enumerate(ctx.states):
             lam, info = solver.adjoint(state, gx[t].detach().cpu().numpy(), rtol=sim.config.adjoint_rtol)
             infos.append(info)
+            if not info["converged"]:  # negative curvature or the iteration cap: a partial adjoint is no gradient
+                from .sim import ConvergenceError
+
+                raise ConvergenceError("contact adjoint", [t], [info["residual"]])
             lam_t = torch.as_tensor(lam, dtype=sim.dtype, device=sim.device)[None]
             gA, gp = sim.parameter_gradients(state[0], lam_t, p_given=ctx.has_p)
             gAs.append(gA)
@@ -116,5 +124,6 @@ def simulate_contact(solver, A: torch.Tensor, bone_targets: torch.Tensor | None,
     started from the collision-free state x0[t] (T,N,3); differentiable with respect to A and the bone targets
     through the adjoint of the contact-augmented equilibrium (the differentiable collision of the paper's
     Fig. 16). ``stats`` receives the ContactStats per frame (``contact``) and the adjoint info
-    (``backward["contact"]``)."""
+    (``backward["contact"]``). A frame whose contact solve or adjoint misses its tolerance raises ConvergenceError
+    naming its index in the batch: a gradient is never taken through a non-equilibrium."""
     return _ContactFunction.apply(A, bone_targets, x0, solver, stats if stats is not None else LayerStats())

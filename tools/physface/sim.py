@@ -35,6 +35,7 @@ import torch
 
 from . import polar as pol
 from .config import build_config
+from .io import InputError
 from .lattice import HexMesh, gauss_gradients
 from .linsolve import Factor
 
@@ -50,6 +51,13 @@ class ConvergenceError(RuntimeError):
         pairs = ", ".join(f"frame {f}: {r:.3g}" for f, r in zip(self.frames[:10], self.residuals[:10]))
         more = "" if len(self.frames) <= 10 else f" (+{len(self.frames) - 10} more)"
         super().__init__(f"{what} failed for {len(self.frames)} frame(s): {pairs}{more}")
+
+
+class SingularLattice(InputError):
+    """Lattice pieces that nothing holds (no fixed node, no bone attachment): bad input, not a solver failure."""
+
+    def __init__(self, problem: str):
+        super().__init__(None, problem)
 
 
 @dataclass(frozen=True)
@@ -213,7 +221,7 @@ class ShapeTargetingSim:
         if not anchored.all():
             sizes = np.bincount(labels, minlength=n)
             free_pieces = np.flatnonzero(~anchored)
-            raise ValueError(
+            raise SingularLattice(
                 f"{len(free_pieces)} of {n} lattice pieces have neither fixed nodes nor bone attachments "
                 f"(hex counts {sizes[free_pieces][:5].tolist()}); the quasi-static problem is singular there"
             )

@@ -20,6 +20,8 @@ from .io import InputError, load_npz, save_npz
 from .lattice import HexMesh
 from .sim import ShapeTargetingSim, SimConfig
 
+STRETCH_WARN = 10.0
+"""Actuation eigenvalues beyond 1/10..10 (a tenfold stretch or squeeze of the rest shape) are warned about."""
 log = logging.getLogger("physface.simulate")
 
 
@@ -47,6 +49,14 @@ class SimulationInputs:
             raise InputError(actuation, f"A holds NaN or infinite values in frames {frames[:10].tolist()}")
         if np.abs(A - np.swapaxes(A, -1, -2)).max() > 1e-9 * max(1.0, np.abs(A).max()):
             raise InputError(actuation, "A must be symmetric (A[..., i, j] == A[..., j, i])")
+        ev = np.linalg.eigvalsh(A.reshape(-1, 3, 3)).reshape(len(A), -1)
+        if (ev <= 0).any():
+            frames = np.flatnonzero((ev <= 0).any(1))
+            raise InputError(actuation, f"A must be positive definite (a rest shape to target), but has "
+                                        f"eigenvalues <= 0 (down to {ev.min():.3g}) in frames {frames[:10].tolist()}")
+        if ev.max() > STRETCH_WARN or ev.min() < 1.0 / STRETCH_WARN:
+            log.warning("%s: A stretches by %.3g..%.3g (beyond 1/%g..%g): meant as a stretch ratio, not a "
+                        "displacement?", actuation, ev.min(), ev.max(), STRETCH_WARN, STRETCH_WARN)  # fmt: skip
         emb = Embedding.from_npz(embedding, n_hexes=H) if embedding else None
         T = None
         if jaw:

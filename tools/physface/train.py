@@ -26,10 +26,11 @@ import torch
 
 from . import polar as pol
 from .config import build_config
+from .io import InputError
 from .layer import LayerStats, simulate, simulate_contact, sym_from6
 from .networks import ConstraintGenerator, NetworkConfig, jaw_to_identity
 from .polar import polar_rotation
-from .sim import ShapeTargetingSim, SimConfig
+from .sim import ConvergenceError, ShapeTargetingSim, SimConfig
 from .simulate import BoneAttachment, rigid_transform
 
 log = logging.getLogger("physface.train")
@@ -201,13 +202,14 @@ def split_frames(sequence: np.ndarray | None, T: int, val_sequences: int, name: 
     """(train, validation) frame indices: the last ``val_sequences`` sequences (in order of appearance) held out."""
     seq = np.zeros(T, np.int64) if sequence is None else np.asarray(sequence)
     if seq.shape != (T,):
-        raise ValueError(f"identity {name}: sequence must be ({T},), got {seq.shape}")
+        raise InputError(None, f"identity {name}: sequence must be ({T},), got {seq.shape}")
     if val_sequences == 0:
         return np.arange(T), np.zeros(0, np.int64)
     labels = list(dict.fromkeys(seq.tolist()))
     if len(labels) <= val_sequences:
-        raise ValueError(f"identity {name}: its training capture has {len(labels)} performance sequence(s); holding "
-                         f"out val_sequences={val_sequences} for validation leaves none to train on")  # fmt: skip
+        raise InputError(None, f"identity {name}: its training capture has {len(labels)} performance "
+                               f"sequence(s); holding out val_sequences={val_sequences} for validation leaves none "
+                               "to train on")  # fmt: skip
     val = np.isin(seq, labels[-val_sequences:])
     return np.flatnonzero(~val), np.flatnonzero(val)
 
@@ -270,9 +272,9 @@ class _Prepared:
         self.fit_target = None  # (T_train, n, 6) float32: A* - I per training frame and query point (canonical)
         if self.sim is not None and cfg.fit_steps > 0:
             if data.lattice_fit is None:
-                raise ValueError(f"identity {data.name}: fit_steps > 0 needs its fitted lattices (fit-lattice)")
+                raise InputError(None, f"identity {data.name}: fit_steps > 0 needs its fitted lattices (fit-lattice)")
             if data.lattice_fit.shape != (T, mesh.n_nodes, 3):
-                raise ValueError(f"identity {data.name}: lattice fit must be ({T},{mesh.n_nodes},3), "
+                raise InputError(None, f"identity {data.name}: lattice fit must be ({T},{mesh.n_nodes},3), "
                                  f"got {data.lattice_fit.shape}")  # fmt: skip
             self.fit_target, clamped = actuation_targets(mesh, data.lattice_fit[self.train_idx], self.R, cfg)
             self.cache[self.train_idx] = torch.as_tensor(data.lattice_fit[self.train_idx], device=device)
@@ -282,7 +284,7 @@ class _Prepared:
         self.jaw_basis = None  # (K,6) float32: the expressions' jaw transforms (axis-angle, translation; jaw frame)
         if cfg.expression_basis:
             if data.expressions is None:
-                raise ValueError(f"identity {data.name}: expression_basis needs its static expressions "
+                raise InputError(None, f"identity {data.name}: expression_basis needs its static expressions "
                                  "(expressions.npz)")  # fmt: skip
             self.jaw_basis = torch.as_tensor(jaw_twists(data), dtype=torch.float32, device=device)
             if self.sim is not None:
@@ -296,7 +298,7 @@ class _Prepared:
             from .infer import lip_proxy
 
             if data.lip_mask is None:
-                raise ValueError(f"identity {data.name}: contact training needs its lip mask (meta lip_mask)")
+                raise InputError(None, f"identity {data.name}: contact training needs its lip mask (meta lip_mask)")
             Wc, tri, _ = lip_proxy(sp.csr_matrix(Wf), data.faces, data.lip_mask)
             self.contact = ContactSolver(self.sim, Wc, tri, ContactConfig.from_dict(cfg.contact))
             # per frame the last contact solution: collision-free by construction, the next solve starts there
@@ -363,11 +365,11 @@ class Trainer:
     def __init__(self, identities: list[IdentityData], cfg: TrainConfig, device="cpu"):
         sw = cfg.switches
         if sw["single"] and len(identities) != 1:
-            raise ValueError(f"variant {cfg.variant} trains on one identity, got {len(identities)}")
+            raise InputError(None, f"variant {cfg.variant} trains on one identity, got {len(identities)}")
         K = identities[0].weights.shape[1]
         for d in identities:
             if d.weights.shape[1] != K:
-                raise ValueError(f"identity {d.name}: {d.weights.shape[1]} blendweights, expected {K}")
+                raise InputError(None, f"identity {d.name}: {d.weights.shape[1]} blendweights, expected {K}")
         self.cfg, self.device = cfg, torch.device(device)
         net = NetworkConfig.from_dict({**cfg.network, "n_expressions": K, "lipschitz": sw["lipschitz"],
                                        "siren_everywhere": sw["siren"]})  # fmt: skip
@@ -685,13 +687,12 @@ class Trainer:
 
         A model trained with expression_basis needs the target's expressions (its own basis) and, for the other
         training styles' bases (styled_basis), ``bases_path`` (default: bases.npz beside the model, when there)."""
-        import json
         from pathlib import Path
 
-        from .io import InputError
+        from .io import InputError, load_json
 
-        meta = json.loads(Path(meta_path).read_text())
-        cfg = TrainConfig.from_dict(meta["config"]).for_evaluation()
+        meta = load_json(meta_path, ("config", "network", "identities"), what="model sidecar (model.json)")
+        cfg = _model_config(meta, meta_path).for_evaluation()
         self = cls.__new__(cls)
         self.cfg, self.device = cfg, torch.device(device)
         self.net_config = NetworkConfig.from_dict(meta["network"])
@@ -733,7 +734,7 @@ class Trainer:
         bases = self.style_bases()
         missing = sorted(n for n in blend if n != p.data.name and n not in bases)
         if missing:
-            raise ValueError(f"no actuation basis of style(s) {missing} (the model's: {sorted(bases)})")
+            raise InputError(None, f"no actuation basis of style(s) {missing} (the model's: {sorted(bases)})")
         out, jaw = torch.zeros_like(p.basis), torch.zeros_like(p.jaw_basis)
         for name, w in blend.items():
             if name == p.data.name:
@@ -750,7 +751,7 @@ class Trainer:
         names = getattr(self, "style_names", [p.data.name for p in self.ids])
         unknown = sorted(set(blend) - set(names))
         if unknown:
-            raise ValueError(f"unknown style(s) {unknown}; the model knows {names}")
+            raise InputError(None, f"unknown style(s) {unknown}; the model knows {names}")
         total = sum(blend.values())
         if abs(total - 1.0) > 1e-6:
             raise ValueError(f"style blend weights must sum to 1, they sum to {total:g}")
@@ -891,6 +892,16 @@ def load_bases(path, names: list[str], n_expressions: int) -> dict:
     return out
 
 
+def _model_config(meta: dict, meta_path) -> TrainConfig:
+    """The TrainConfig of a model sidecar; InputError naming the file when its settings are not this version's."""
+    from .io import InputError
+
+    try:
+        return TrainConfig.from_dict(meta["config"])
+    except (TypeError, ValueError, KeyError) as exc:
+        raise InputError(meta_path, f"holds settings this version cannot read ({exc})") from exc
+
+
 class TrainingDiverged(RuntimeError):
     """The validation error turned non-finite or blew up; the message names the step."""
 
@@ -990,14 +1001,14 @@ def run_training(data: list[IdentityData], cfg: TrainConfig, device, out_model, 
 
     from tqdm.auto import tqdm
 
-    from .io import InputError, atomic_path
+    from .io import InputError, atomic_path, load_json, outputs_together
 
     if init_model is not None and cfg.fit_steps and cfg.switches["physics"]:
-        raise ValueError(f"fit_steps = {cfg.fit_steps}: a training from a trained model (--init-model) starts "
+        raise InputError(None, f"fit_steps = {cfg.fit_steps}: a training from a trained model (--init-model) starts "
                          "end to end; set fit_steps to 0")  # fmt: skip
     trainer = Trainer(data, cfg, device=device)
     if init_model is not None:
-        meta = json.loads(Path(init_meta).read_text())
+        meta = load_json(init_meta, ("config", "network", "identities"), what="model sidecar (model.json)")
         names = [d.name for d in data]
         if meta.get("identities") != names:
             raise InputError(init_meta, f"model trained on {meta.get('identities')}, given {names}")
@@ -1024,9 +1035,9 @@ def run_training(data: list[IdentityData], cfg: TrainConfig, device, out_model, 
             log.info("resumed from %s at step %d", ckpt, trainer.step)
 
     def save_checkpoint():
-        with atomic_path(ckpt, suffix=".pt") as tmp:
+        with atomic_path(ckpt, suffix=".pt", alone=True) as tmp:
             torch.save(trainer.state(), tmp)
-        with atomic_path(partial) as tmp:
+        with atomic_path(partial, alone=True) as tmp:
             tmp.write_text(json.dumps(trainer.history))
 
     interrupted = []
@@ -1043,7 +1054,11 @@ def run_training(data: list[IdentityData], cfg: TrainConfig, device, out_model, 
             log.info("step 0: validation %.4f mm (%.1f s)", v["val"], v["seconds"])
         while trainer.step < total and trainer.stopped is None:
             was_fitting = trainer.fitting
-            rec = trainer.step_once()
+            try:
+                rec = trainer.step_once()
+            except ConvergenceError as exc:  # never a gradient through a non-equilibrium
+                raise TrainingDiverged(f"step {trainer.step + 1}: {exc}; the step was not taken (the last "
+                                       f"checkpoint, {ckpt}, is kept)") from exc  # fmt: skip
             bar.update(1)
             if trainer.step % cfg.log_every == 0 or trainer.step == total:
                 _log_step(trainer.step, rec)
@@ -1064,17 +1079,18 @@ def run_training(data: list[IdentityData], cfg: TrainConfig, device, out_model, 
     if trainer.stopped:
         log.info("%s", trainer.stopped)
     state = trainer.model.state_dict() if trainer.best is None else trainer.best["model"]
-    with atomic_path(out_model, suffix=".pt") as tmp:
-        torch.save(state, tmp)
-    with atomic_path(out_meta, suffix=".json") as tmp:
-        tmp.write_text(json.dumps(trainer.meta(), indent=2))
-    with atomic_path(out_log, suffix=".json") as tmp:
-        tmp.write_text(json.dumps(trainer.history, indent=1))
-    if out_curve is not None:
-        with atomic_path(out_curve, suffix=".png") as tmp:
-            plot_training_curve(trainer.history, tmp, title=f"{cfg.variant}")
-    if out_bases is not None:
-        save_bases(out_bases, trainer.style_bases())
+    with outputs_together():  # the model, its sidecars and bases land together
+        with atomic_path(out_model, suffix=".pt") as tmp:
+            torch.save(state, tmp)
+        with atomic_path(out_meta, suffix=".json") as tmp:
+            tmp.write_text(json.dumps(trainer.meta(), indent=2))
+        with atomic_path(out_log, suffix=".json") as tmp:
+            tmp.write_text(json.dumps(trainer.history, indent=1))
+        if out_curve is not None:
+            with atomic_path(out_curve, suffix=".png") as tmp:
+                plot_training_curve(trainer.history, tmp, title=f"{cfg.variant}")
+        if out_bases is not None:
+            save_bases(out_bases, trainer.style_bases())
     return trainer
 
 

@@ -107,6 +107,9 @@ class VoxelizeReport:
     surfaces: dict[str, dict] = field(default_factory=dict)
     """per surface: n_vertices, n_attached, n_clamped, max_clamp_mm"""
     n_merged_pieces: int = 0
+    n_unanchored_pieces: int = 0
+    """pieces of tissue that touch no bone (left for fixed nodes to hold; a simulation with bones alone refuses)"""
+    n_unanchored_hexes: int = 0
     """virtual copies cut off from every bone, merged back into an anchored copy of their cell"""
 
     def to_dict(self) -> dict:
@@ -535,7 +538,7 @@ def voxelize(
     G = sp.coo_matrix((np.ones(int(intra.sum())), (E[intra, 0], E[intra, 1])), shape=(n_graph, n_graph))
     _, comp = connected_components(G, directed=False)
     bones = [n for n in ("skull", "mandible") if n in surfaces]
-    n_merged = 0
+    n_merged, unanchored = 0, (0, 0)
     while True:
         piece, hex_cell, hexmesh = _pieces_and_nodes(comp, node_ok, node_cell, cell_ijk, E, intra, origin, h)
         if hexmesh is None or M + len(U_cells) == 0:
@@ -566,6 +569,13 @@ def voxelize(
                 relabel[comp_of_piece[p]] = comp_of_piece[q]
                 merged_now += 1
         if merged_now == 0:
+            free = np.flatnonzero(~anchored)
+            sizes = np.bincount(lc, minlength=n_lc)[free]
+            unanchored = (len(free), int(sizes.sum()))
+            log.warning("%s: %d of %d pieces of tissue (%d hexes; largest %d) touch no bone (%s) at spacing_mm %g: "
+                        "a simulation must hold them by fixed nodes (simulate --fixed), or they make it singular; "
+                        "check that the bones lie inside the face, or use a smaller spacing_mm", face_path, len(free),
+                        n_lc, unanchored[1], int(sizes.max()), ", ".join(bones), h)  # fmt: skip
             break
         comp = relabel[comp]
         n_merged += merged_now
@@ -615,6 +625,8 @@ def voxelize(
         seconds=round(time.perf_counter() - t_start, 3),
         surfaces=report_s,
         n_merged_pieces=int(n_merged),
+        n_unanchored_pieces=unanchored[0],
+        n_unanchored_hexes=unanchored[1],
     )
     if n_merged:
         log.info("%d virtual cop%s cut off from every bone merged into an anchored copy of the same cell",

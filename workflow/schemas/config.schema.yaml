@@ -802,3 +802,7 @@ properties:
         minimum: 0
         maximum: 1
         default: 1.0
+      allow_unconverged:
+        description: Keep IPC frames that miss the contact tolerance, recorded as unconverged in anim.npz and report.json (false - stop with an error naming the frame).
+        type: boolean
+        default: false

@@ -5,15 +5,15 @@ from __future__ import annotations
 import click
 
 from .evaluate import identity_options, load_inputs
-from .options import common_options
+from .options import IN_FILE, OUT_DIR, common_options
 
 
 @click.command("evaluate-model")
 @identity_options
-@click.option("--model", required=True, type=click.Path(dir_okay=False), help="Trained model.pt.")
-@click.option("--model-meta", required=True, type=click.Path(dir_okay=False), help="Its model.json.")
+@click.option("--model", required=True, type=IN_FILE, help="Trained model.pt.")
+@click.option("--model-meta", required=True, type=IN_FILE, help="Its model.json.")
 @click.option("--name", required=True, help="The model's name in the tables (e.g. CSWL, single-id0).")
-@click.option("--out-dir", required=True, type=click.Path(file_okay=False), help="Output folder.")
+@click.option("--out-dir", required=True, type=OUT_DIR, help="Output folder.")
 @click.option("--threads", type=int, default=1, show_default=True, help="Torch CPU threads.")
 @common_options
 def command(identities, hexmesh, embedding, capture, test, meta, weights, mapping, mapping_meta, expressions,

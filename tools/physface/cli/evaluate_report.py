@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import click
 
-from .options import check_per_identity, common_options
+from .options import OUT_DIR, check_per_identity, common_options
 
 
 @click.command("evaluate-report")
@@ -13,7 +13,7 @@ from .options import check_per_identity, common_options
               help="project_blendshapes/weights.npz per identity (the linear rig's test residuals).")  # fmt: skip
 @click.option("--model-results", multiple=True, required=True, metavar="DIR",
               help="An evaluate-model output folder (repeat, in table order).")  # fmt: skip
-@click.option("--out-dir", required=True, type=click.Path(file_okay=False), help="Output folder.")
+@click.option("--out-dir", required=True, type=OUT_DIR, help="Output folder.")
 @common_options
 def command(identities, weights, model_results, out_dir, device, seed, progress):
     """Gather per-model evaluations into Table 1 (with the linear blendshape rig), errors.npz, scatter.png,

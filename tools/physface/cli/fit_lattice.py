@@ -7,17 +7,17 @@ import logging
 
 import click
 
-from .options import common_options, config_option
+from .options import IN_FILE, OUT_FILE, common_options, config_option
 
 log = logging.getLogger("physface.inversion")
 
 
 @click.command("fit-lattice")
-@click.option("--hexmesh", required=True, type=click.Path(dir_okay=False), help="voxelize/hexmesh.npz.")
-@click.option("--embedding", required=True, type=click.Path(dir_okay=False), help="voxelize/embedding.npz.")
-@click.option("--capture", required=True, type=click.Path(dir_okay=False), help="capture/train.npz (frames).")
-@click.option("--out", "out_fit", required=True, type=click.Path(dir_okay=False), help="Output lattice_fit.npz.")
-@click.option("--out-report", type=click.Path(dir_okay=False), default=None, help="Optional report.json.")
+@click.option("--hexmesh", required=True, type=IN_FILE, help="voxelize/hexmesh.npz.")
+@click.option("--embedding", required=True, type=IN_FILE, help="voxelize/embedding.npz.")
+@click.option("--capture", required=True, type=IN_FILE, help="capture/train.npz (frames).")
+@click.option("--out", "out_fit", required=True, type=OUT_FILE, help="Output lattice_fit.npz.")
+@click.option("--out-report", type=OUT_FILE, default=None, help="Optional report.json.")
 @click.option("--config", "config_json", default=None, help="InversionConfig fields as a JSON object.")
 @click.option("--mu", type=float, default=1.0, show_default=True, help="Shape-targeting stiffness (simulate.mu).")
 @click.option("--threads", type=int, default=1, show_default=True, help="Torch CPU threads.")

@@ -9,34 +9,34 @@ from pathlib import Path
 import click
 import numpy as np
 
-from .options import common_options, config_option
+from .options import IN_FILE, OUT_DIR, common_options, config_option
 
 log = logging.getLogger("physface.infer")
 
 
 @click.command("infer")
-@click.option("--model", required=True, type=click.Path(dir_okay=False), help="Trained model.pt.")
-@click.option("--model-meta", required=True, type=click.Path(dir_okay=False), help="Its model.json.")
-@click.option("--model-bases", type=click.Path(dir_okay=False), default=None,
+@click.option("--model", required=True, type=IN_FILE, help="Trained model.pt.")
+@click.option("--model-meta", required=True, type=IN_FILE, help="Its model.json.")
+@click.option("--model-bases", type=IN_FILE, default=None,
               help="The model's bases.npz (the training styles' actuation bases) [beside --model].")
 @click.option("--identity", required=True, help="Name of the identity whose geometry and jaw frame are driven.")
-@click.option("--hexmesh", required=True, type=click.Path(dir_okay=False), help="The identity's hexmesh.npz.")
-@click.option("--embedding", required=True, type=click.Path(dir_okay=False), help="The identity's embedding.npz.")
-@click.option("--meta", required=True, type=click.Path(dir_okay=False), help="The identity's capture/meta.npz.")
-@click.option("--mapping", required=True, type=click.Path(dir_okay=False), help="The identity's mapping.pt.")
-@click.option("--mapping-meta", required=True, type=click.Path(dir_okay=False), help="The identity's mapping.json.")
-@click.option("--expressions", type=click.Path(dir_okay=False), default=None,
+@click.option("--hexmesh", required=True, type=IN_FILE, help="The identity's hexmesh.npz.")
+@click.option("--embedding", required=True, type=IN_FILE, help="The identity's embedding.npz.")
+@click.option("--meta", required=True, type=IN_FILE, help="The identity's capture/meta.npz.")
+@click.option("--mapping", required=True, type=IN_FILE, help="The identity's mapping.pt.")
+@click.option("--mapping-meta", required=True, type=IN_FILE, help="The identity's mapping.json.")
+@click.option("--expressions", type=IN_FILE, default=None,
               help="The identity's expressions.npz: its actuation basis (a model trained with expression_basis).")
 @click.option("--style", required=True, help="A training identity's style, or a blend 'a:0.3,b:0.7'.")
 @click.option(
     "--weights",
     required=True,
-    type=click.Path(dir_okay=False),
+    type=IN_FILE,
     help="Blendweights: a weights.npz of any identity (retargeting) or an npz with 'weights' (T,K).",
 )
 @click.option("--weights-key", default=None, help="Key of the blendweights in --weights [test_weights/weights].")
 @click.option("--frames", type=click.IntRange(min=1), default=None, help="Use the first N frames only [all].")
-@click.option("--reference", type=click.Path(dir_okay=False), default=None,
+@click.option("--reference", type=IN_FILE, default=None,
               help="Captured faces to compare with (an npz with 'face' (T,V,3), e.g. capture/test.npz).")
 @click.option("--ipc/--no-ipc", default=True, show_default=True, help="Contact-aware solve on the lips.")
 @click.option("--friction", type=float, default=None, help="Lip friction coefficient (overrides the config).")
@@ -53,13 +53,15 @@ log = logging.getLogger("physface.infer")
     default=None,
     help="Press the lips: close the mandible this many degrees about its hinge beyond the model's jaw, every frame.",
 )
+@click.option("--allow-unconverged", is_flag=True, default=None,
+              help="Keep IPC frames that miss the contact tolerance, recorded as unconverged (default: stop).")
 @click.option("--config", "config_json", default=None, help="infer settings (InferConfig fields) as JSON.")
 @click.option("--fps", type=float, default=30.0, show_default=True, help="Frame rate written to the exports.")
-@click.option("--out-dir", required=True, type=click.Path(file_okay=False), help="Output folder.")
+@click.option("--out-dir", required=True, type=OUT_DIR, help="Output folder.")
 @common_options
 def command(model, model_meta, model_bases, identity, hexmesh, embedding, meta, mapping, mapping_meta, expressions,
             style, weights, weights_key, frames, reference, ipc, friction, paralysis, osteotomy_scale, jaw_close_deg,
-            config_json, fps, out_dir, device, seed, progress):  # fmt: skip
+            allow_unconverged, config_json, fps, out_dir, device, seed, progress):  # fmt: skip
     """Animate an identity with a trained model: its geometry, a (blended) style, any blendweight sequence.
 
     Writes anim.npz (with --ipc the contact-aware result; anim_noipc.npz beside it), an OBJ sequence,
@@ -81,18 +83,21 @@ def command(model, model_meta, model_bases, identity, hexmesh, embedding, meta, 
     and a style other than the identity's own brings that style's basis from the model's bases.npz.
     """
     from ..infer import InferConfig, animate, load_target, load_weights, parse_style, region_mask
-    from ..io import InputError, load_npz
+    from ..io import InputError, load_json, load_npz
+    from ..sim import ConvergenceError
     from ..train import Trainer
 
     try:
         values = config_option(config_json)
         if friction is not None:
             values["contact"] = {**(values.get("contact") or {}), "friction": friction}
+        if allow_unconverged:
+            values["allow_unconverged"] = True
         cfg = InferConfig.from_dict(values)
         blend = parse_style(style)
     except (ValueError, TypeError) as exc:
         raise click.BadParameter(str(exc), param_hint="--config/--style") from exc
-    model_json = json.loads(Path(model_meta).read_text())
+    model_json = load_json(model_meta, ("config", "network", "identities"), what="model sidecar (model.json)")
     K = model_json["network"]["n_expressions"]
     if model_json["config"].get("expression_basis") and expressions is None:
         raise click.BadParameter(f"{model_meta} was trained with expression_basis: give the identity's "
@@ -149,8 +154,12 @@ def command(model, model_meta, model_bases, identity, hexmesh, embedding, meta, 
         from ..infer import jaw_closing
 
         offset = jaw_closing(np.asarray(meta_arrays["jaw_frame"], np.float64), jaw_close_deg)
-    anims = animate(inf, w, code.detach(), cfg, ipc=ipc, lip_mask=lip_mask, paralysis=para, progress=progress,
-                    jaw_offset=offset)  # fmt: skip
+    try:
+        anims = animate(inf, w, code.detach(), cfg, ipc=ipc, lip_mask=lip_mask, paralysis=para, progress=progress,
+                        jaw_offset=offset)  # fmt: skip
+    except ConvergenceError as exc:
+        raise click.ClickException(f"{exc}; nothing was written (--allow-unconverged keeps such frames, recorded "
+                                   "as unconverged)") from exc  # fmt: skip
     if para is not None:
         run["paralysis_vertices"] = int(para.sum())
     write_outputs(Path(out_dir), anims, inf, lip_mask, fps, reference=ref, run=run)
@@ -177,6 +186,7 @@ def write_outputs(out_dir: Path, anims: dict, inf, lip_mask, fps: float, referen
             report[key]["error_mm"] = float(np.linalg.norm(anim.face - reference, axis=-1).mean())
         if key == "ipc":
             report[key]["min_distance_mm"] = float(np.min(anim.stats["min_distance_mm"]))
+            report[key]["unconverged_frames"] = int((~anim.stats["converged"].astype(bool)).sum())
     final = anims.get("ipc", anims["noipc"])
     write_obj_sequence(out_dir / "frames", final.face, faces)
     write_vertex_animation(out_dir / "anim.exr", final.face, neutral, fps=fps)

@@ -8,7 +8,7 @@ import logging
 import click
 import numpy as np
 
-from .options import check_per_identity, common_options
+from .options import OUT_FILE, check_per_identity, common_options
 
 log = logging.getLogger("physface.infer")
 
@@ -23,8 +23,8 @@ log = logging.getLogger("physface.infer")
 @click.option("--test", multiple=True, help="capture/test.npz per identity (intersections in the capture).")
 @click.option("--contact-mm", type=click.FloatRange(min=0, min_open=True), default=1.0, show_default=True,
               help="Lip vertices closer than this count as touching (friction sliding).")  # fmt: skip
-@click.option("--out-json", required=True, type=click.Path(dir_okay=False), help="Output summary.json.")
-@click.option("--out-md", required=True, type=click.Path(dir_okay=False), help="Output summary.md.")
+@click.option("--out-json", required=True, type=OUT_FILE, help="Output summary.json.")
+@click.option("--out-md", required=True, type=OUT_FILE, help="Output summary.md.")
 @common_options
 def command(identities, infer_dir, meta, mandible, test, contact_mm, out_json, out_md, device, seed, progress):
     """Summarize the infer runs of every identity: lip intersections with and without IPC (and in the capture),

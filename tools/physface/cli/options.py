@@ -4,13 +4,48 @@ from __future__ import annotations
 
 import functools
 import logging
+import os
 import sys
+from pathlib import Path
 
 import click
 
-from ..io import InputError
+from ..io import InputError, outputs_together
 
 log = logging.getLogger("physface")
+
+
+class OutputPath(click.ParamType):
+    """An output file (or folder, ``folder=True``) that can be written: checked when the command line is read,
+    before any work. Its folder need not exist; the nearest existing folder above it must be writable."""
+
+    name = "path"
+
+    def __init__(self, folder: bool = False):
+        self.folder = folder
+
+    def convert(self, value, param, ctx):
+        path = Path(value)
+        if path.exists() and path.is_dir() != self.folder:
+            kinds = ("a file", "a folder") if self.folder else ("a folder", "a file")
+            self.fail(f"{value} is {kinds[0]}, expected {kinds[1]}", param, ctx)
+        parent = path if self.folder else path.parent
+        while not parent.exists() and parent != parent.parent:
+            parent = parent.parent
+        if not parent.is_dir():
+            self.fail(f"cannot create {value}: {parent} is a file", param, ctx)
+        if not os.access(parent, os.W_OK | os.X_OK):
+            self.fail(f"cannot write {value}: the folder {parent} is not writable", param, ctx)
+        return str(value)
+
+
+INTERNAL_ERROR = 70
+"""Exit code of an internal error (a bug: traceback printed); bad input exits 1, a bad command line 2."""
+
+IN_FILE = click.Path(exists=True, dir_okay=False)
+"""An input file: a missing one is refused when the command line is read (before torch is imported)."""
+OUT_FILE = OutputPath()
+OUT_DIR = OutputPath(folder=True)
 
 
 def _setup_logging(verbose: int, quiet: int) -> None:
@@ -32,7 +67,9 @@ def check_per_identity(identities, **lists) -> None:
 
 
 def common_options(func):
-    """Add ``-v/-q``, ``--device``, ``--seed``, ``--no-progress`` and turn :class:`InputError` into exit 1.
+    """Add ``-v/-q``, ``--device``, ``--seed``, ``--no-progress``, commit the command's outputs together
+    (:func:`physface.io.outputs_together`), turn :class:`InputError` into one sentence and exit 1, and any other
+    exception into its traceback and exit :data:`INTERNAL_ERROR`.
 
     The wrapped command receives ``device`` (str), ``seed`` (int) and ``progress`` (bool) keyword arguments.
     """
@@ -48,9 +85,18 @@ def common_options(func):
         check_device(device)
         progress = not no_progress and sys.stderr.isatty()
         try:
-            return func(*args, device=device, seed=seed, progress=progress, **kwargs)
+            with outputs_together():  # a stage's outputs appear together or not at all
+                return func(*args, device=device, seed=seed, progress=progress, **kwargs)
         except InputError as exc:
             raise click.ClickException(str(exc)) from exc
+        except (click.ClickException, click.Abort, click.exceptions.Exit):
+            raise
+        except Exception:  # a bug, not bad input: the traceback, and an exit code of its own
+            import traceback
+
+            traceback.print_exc()
+            click.echo(f"physface: internal error (exit {INTERNAL_ERROR}); the traceback above says where", err=True)
+            sys.exit(INTERNAL_ERROR)
 
     return wrapper
 

@@ -8,24 +8,24 @@ from contextlib import ExitStack
 
 import click
 
-from .options import common_options, config_option
+from .options import IN_FILE, OUT_FILE, common_options, config_option
 
 log = logging.getLogger("physface.pretrain_mapping")
 
 
 @click.command("pretrain-mapping")
-@click.option("--face", required=True, type=click.Path(dir_okay=False), help="capture/face.npz (neutral face).")
-@click.option("--skull", type=click.Path(dir_okay=False), default=None, help="capture/skull.npz (optional).")
-@click.option("--mandible", type=click.Path(dir_okay=False), default=None, help="capture/mandible.npz (optional).")
+@click.option("--face", required=True, type=IN_FILE, help="capture/face.npz (neutral face).")
+@click.option("--skull", type=IN_FILE, default=None, help="capture/skull.npz (optional).")
+@click.option("--mandible", type=IN_FILE, default=None, help="capture/mandible.npz (optional).")
 @click.option(
     "--template",
     required=True,
-    type=click.Path(dir_okay=False),
+    type=IN_FILE,
     help="capture/template.npz: face_vertices (and skull_vertices, mandible_vertices) of the canonical space.",
 )
-@click.option("--out-model", required=True, type=click.Path(dir_okay=False), help="Output mapping.pt (state_dict).")
-@click.option("--out-meta", required=True, type=click.Path(dir_okay=False), help="Output mapping.json (sidecar).")
-@click.option("--out-report", required=True, type=click.Path(dir_okay=False), help="Output mapping_report.json.")
+@click.option("--out-model", required=True, type=OUT_FILE, help="Output mapping.pt (state_dict).")
+@click.option("--out-meta", required=True, type=OUT_FILE, help="Output mapping.json (sidecar).")
+@click.option("--out-report", required=True, type=OUT_FILE, help="Output mapping_report.json.")
 @click.option("--config", "config_json", default=None, help="MappingConfig fields as a JSON object.")
 @common_options
 def command(face, skull, mandible, template, out_model, out_meta, out_report, config_json, device, seed, progress):

@@ -8,26 +8,26 @@ from contextlib import ExitStack
 
 import click
 
-from .options import common_options, config_option
+from .options import IN_FILE, OUT_FILE, common_options, config_option
 
 log = logging.getLogger("physface.project_blendshapes")
 
 
 @click.command("project-blendshapes")
-@click.option("--face", required=True, type=click.Path(dir_okay=False), help="capture/face.npz (the neutral).")
+@click.option("--face", required=True, type=IN_FILE, help="capture/face.npz (the neutral).")
 @click.option(
-    "--expressions", required=True, type=click.Path(dir_okay=False), help="capture/expressions.npz (K expressions)."
+    "--expressions", required=True, type=IN_FILE, help="capture/expressions.npz (K expressions)."
 )
-@click.option("--train", required=True, type=click.Path(dir_okay=False), help="capture/train.npz (frames).")
-@click.option("--test", required=True, type=click.Path(dir_okay=False), help="capture/test.npz (held-out frames).")
+@click.option("--train", required=True, type=IN_FILE, help="capture/train.npz (frames).")
+@click.option("--test", required=True, type=IN_FILE, help="capture/test.npz (held-out frames).")
 @click.option(
     "--meta",
-    type=click.Path(dir_okay=False),
+    type=IN_FILE,
     default=None,
     help="capture/meta.npz: its expression_names are checked against K and copied into the output.",
 )
-@click.option("--out-weights", required=True, type=click.Path(dir_okay=False), help="Output weights.npz.")
-@click.option("--out-report", type=click.Path(dir_okay=False), default=None, help="Optional report.json.")
+@click.option("--out-weights", required=True, type=OUT_FILE, help="Output weights.npz.")
+@click.option("--out-report", type=OUT_FILE, default=None, help="Optional report.json.")
 @click.option("--config", "config_json", default=None, help="ProjectConfig fields as a JSON object.")
 @common_options
 def command(face, expressions, train, test, meta, out_weights, out_report, config_json, device, seed, progress):

@@ -6,43 +6,43 @@ import logging
 
 import click
 
-from .options import common_options, config_option
+from .options import IN_FILE, OUT_FILE, common_options, config_option
 
 log = logging.getLogger("physface.simulate")
 
 
 @click.command("simulate")
-@click.option("--hexmesh", required=True, type=click.Path(dir_okay=False), help="hexmesh.npz (physface voxelize).")
+@click.option("--hexmesh", required=True, type=IN_FILE, help="hexmesh.npz (physface voxelize).")
 @click.option(
     "--embedding",
-    type=click.Path(dir_okay=False),
+    type=IN_FILE,
     default=None,
     help="embedding.npz; its skull and mandible vertices are attached to their bones.",
 )
 @click.option(
-    "--actuation", required=True, type=click.Path(dir_okay=False), help="A.npz with A (T,H,8,3,3) symmetric actuations."
+    "--actuation", required=True, type=IN_FILE, help="A.npz with A (T,H,8,3,3) symmetric actuations."
 )
 @click.option(
     "--jaw",
-    type=click.Path(dir_okay=False),
+    type=IN_FILE,
     default=None,
     help="jaw.npz with transforms (T,4,4): the mandible's rigid motion per frame (identity if absent).",
 )
 @click.option(
     "--fixed",
-    type=click.Path(dir_okay=False),
+    type=IN_FILE,
     default=None,
     help="fixed.npz with nodes (n,): node indices held at rest.",
 )
 @click.option(
     "--ipc-lips",
-    type=click.Path(dir_okay=False),
+    type=IN_FILE,
     default=None,
     help="Solve with IPC contact on this part of the embedded face: an npz with lip_mask (V,) bool (capture "
     "meta.npz) or vertices (n,) indices.",
 )
 @click.option("--contact", "contact_json", default=None, help="Contact settings (ContactConfig fields) as JSON.")
-@click.option("--out", required=True, type=click.Path(dir_okay=False), help="Output sim.npz.")
+@click.option("--out", required=True, type=OUT_FILE, help="Output sim.npz.")
 @click.option("--config", "config_json", default=None, help="Simulator settings (SimConfig fields) as JSON.")
 @click.option("--batch", type=int, default=16, show_default=True, help="Frames solved together.")
 @common_options
@@ -99,8 +99,13 @@ def command(hexmesh, embedding, actuation, jaw, fixed, ipc_lips, contact_json, o
             ContactConfig.from_dict(config_option(contact_json))
         except (ValueError, TypeError) as exc:
             raise click.BadParameter(str(exc), param_hint="--contact") from exc
-    result = run_simulation(inputs, cfg, device=device, batch=batch, progress=progress, contact_lips=lips,
-                            contact=config_option(contact_json) if lips is not None else None)  # fmt: skip
+    from ..sim import ConvergenceError
+
+    try:
+        result = run_simulation(inputs, cfg, device=device, batch=batch, progress=progress, contact_lips=lips,
+                                contact=config_option(contact_json) if lips is not None else None)  # fmt: skip
+    except ConvergenceError as exc:
+        raise click.ClickException(f"{actuation}: {exc}; nothing was written") from exc
     result.save(out)
     log.info(
         "wrote %s (%d frames, iterations %d..%d)",

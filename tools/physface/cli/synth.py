@@ -6,7 +6,7 @@ import logging
 
 import click
 
-from .options import common_options, config_option
+from .options import OUT_DIR, common_options, config_option
 
 log = logging.getLogger("physface.synth")
 
@@ -17,13 +17,13 @@ log = logging.getLogger("physface.synth")
 @click.option(
     "--out-capture",
     required=True,
-    type=click.Path(file_okay=False),
+    type=OUT_DIR,
     help="Capture folder (results/{identity}/capture): the files of data_layout.md's capture format.",
 )
 @click.option(
     "--out-truth",
     required=True,
-    type=click.Path(file_okay=False),
+    type=OUT_DIR,
     help="Ground-truth folder (results/{identity}/truth): read by evaluation only.",
 )
 @common_options

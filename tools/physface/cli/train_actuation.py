@@ -6,7 +6,7 @@ import logging
 
 import click
 
-from .options import check_per_identity, common_options, config_option
+from .options import IN_FILE, OUT_FILE, check_per_identity, common_options, config_option
 
 log = logging.getLogger("physface.train")
 
@@ -16,47 +16,47 @@ PER_IDENTITY = ("hexmesh", "embedding", "capture", "meta", "weights", "mapping",
 @click.command("train-actuation")
 @click.option("--identity", "identities", multiple=True, required=True, help="Identity name (repeat per identity).")
 @click.option(
-    "--hexmesh", multiple=True, required=True, type=click.Path(dir_okay=False), help="hexmesh.npz per identity."
+    "--hexmesh", multiple=True, required=True, type=IN_FILE, help="hexmesh.npz per identity."
 )
 @click.option(
-    "--embedding", multiple=True, required=True, type=click.Path(dir_okay=False), help="embedding.npz per identity."
+    "--embedding", multiple=True, required=True, type=IN_FILE, help="embedding.npz per identity."
 )
 @click.option(
-    "--capture", multiple=True, required=True, type=click.Path(dir_okay=False), help="capture/train.npz per identity."
+    "--capture", multiple=True, required=True, type=IN_FILE, help="capture/train.npz per identity."
 )
 @click.option(
-    "--meta", multiple=True, required=True, type=click.Path(dir_okay=False), help="capture/meta.npz per identity."
+    "--meta", multiple=True, required=True, type=IN_FILE, help="capture/meta.npz per identity."
 )
 @click.option(
     "--weights",
     multiple=True,
     required=True,
-    type=click.Path(dir_okay=False),
+    type=IN_FILE,
     help="project_blendshapes/weights.npz per identity.",
 )
 @click.option(
-    "--mapping", multiple=True, required=True, type=click.Path(dir_okay=False), help="mapping.pt per identity."
+    "--mapping", multiple=True, required=True, type=IN_FILE, help="mapping.pt per identity."
 )
 @click.option(
-    "--mapping-meta", multiple=True, required=True, type=click.Path(dir_okay=False), help="mapping.json per identity."
+    "--mapping-meta", multiple=True, required=True, type=IN_FILE, help="mapping.json per identity."
 )
-@click.option("--lattice-fit", multiple=True, type=click.Path(dir_okay=False),
+@click.option("--lattice-fit", multiple=True, type=IN_FILE,
               help="fit_lattice/lattice_fit.npz per identity (the physics-informed start, fit_steps > 0).")
-@click.option("--expressions", multiple=True, type=click.Path(dir_okay=False),
+@click.option("--expressions", multiple=True, type=IN_FILE,
               help="capture/expressions.npz per identity (the actuation basis, expression_basis).")
 @click.option("--config", "config_json", default=None, help="train_actuation settings (TrainConfig fields) as JSON.")
-@click.option("--out-model", required=True, type=click.Path(dir_okay=False), help="Output model.pt (state_dict).")
-@click.option("--out-meta", required=True, type=click.Path(dir_okay=False), help="Output model.json sidecar.")
-@click.option("--out-log", required=True, type=click.Path(dir_okay=False), help="Output train_log.json (per step).")
-@click.option("--out-curve", type=click.Path(dir_okay=False), default=None,
+@click.option("--out-model", required=True, type=OUT_FILE, help="Output model.pt (state_dict).")
+@click.option("--out-meta", required=True, type=OUT_FILE, help="Output model.json sidecar.")
+@click.option("--out-log", required=True, type=OUT_FILE, help="Output train_log.json (per step).")
+@click.option("--out-curve", type=OUT_FILE, default=None,
               help="Optional train_curve.png (training and validation error against step).")
-@click.option("--out-bases", type=click.Path(dir_okay=False), default=None,
+@click.option("--out-bases", type=OUT_FILE, default=None,
               help="Optional bases.npz: the training styles' actuation bases (expression_basis), for inference.")
-@click.option("--checkpoint", required=True, type=click.Path(dir_okay=False), help="Checkpoint file (resumed from).")
+@click.option("--checkpoint", required=True, type=OUT_FILE, help="Checkpoint file (resumed from).")
 @click.option("--resume/--no-resume", default=True, show_default=True, help="Continue from --checkpoint if present.")
-@click.option("--init-model", type=click.Path(dir_okay=False), default=None,
+@click.option("--init-model", type=IN_FILE, default=None,
               help="Start from this trained model.pt (fine-tuning, e.g. with contact) instead of a fresh one.")
-@click.option("--init-meta", type=click.Path(dir_okay=False), default=None, help="Its model.json.")
+@click.option("--init-meta", type=IN_FILE, default=None, help="Its model.json.")
 @click.option("--threads", type=int, default=2, show_default=True, help="Torch CPU threads.")
 @common_options
 def command(identities, hexmesh, embedding, capture, meta, weights, mapping, mapping_meta, lattice_fit, expressions,

@@ -8,7 +8,7 @@ from dataclasses import asdict
 
 import click
 
-from .options import common_options, config_option
+from .options import IN_FILE, OUT_FILE, common_options, config_option
 
 
 @click.command("voxelize")
@@ -16,16 +16,16 @@ from .options import common_options, config_option
     "--face",
     "face",
     required=True,
-    type=click.Path(dir_okay=False),
+    type=IN_FILE,
     help="Face surface (OBJ/PLY/OFF/STL/npz).",
 )
-@click.option("--skull", type=click.Path(dir_okay=False), default=None, help="Skull (upper bone) surface.")
-@click.option("--mandible", type=click.Path(dir_okay=False), default=None, help="Mandible surface.")
+@click.option("--skull", type=IN_FILE, default=None, help="Skull (upper bone) surface.")
+@click.option("--mandible", type=IN_FILE, default=None, help="Mandible surface.")
 @click.option("--spacing-mm", type=float, default=None, help="Cell edge length h [mm] (or spacing_mm in --config).")
-@click.option("--out-hexmesh", required=True, type=click.Path(dir_okay=False), help="Output hexmesh.npz.")
-@click.option("--out-embedding", required=True, type=click.Path(dir_okay=False), help="Output embedding.npz.")
-@click.option("--out-vtu", type=click.Path(dir_okay=False), default=None, help="Optional lattice.vtu for viewing.")
-@click.option("--out-report", type=click.Path(dir_okay=False), default=None, help="Optional report.json.")
+@click.option("--out-hexmesh", required=True, type=OUT_FILE, help="Output hexmesh.npz.")
+@click.option("--out-embedding", required=True, type=OUT_FILE, help="Output embedding.npz.")
+@click.option("--out-vtu", type=OUT_FILE, default=None, help="Optional lattice.vtu for viewing.")
+@click.option("--out-report", type=OUT_FILE, default=None, help="Optional report.json.")
 @click.option("--units-scale", type=float, default=1.0, help="Multiply input coordinates (10 for cm -> mm).")
 @click.option("--subsamples", type=int, default=None, help="Samples per cell and axis [default: 4].")
 @click.option("--max-cells", type=int, default=None, help="Cell budget of the bounding-box lattice [default: 2e6].")

@@ -1,0 +1,77 @@
+"""Bad input across the stage commands: one sentence naming the file and the problem, no traceback, nothing
+written, and the cheap checks before any work (a missing file is refused before torch is imported)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+from conftest import box_surface
+from physface.cli import main
+from physface.io import InputError, save_npz, save_surface
+
+
+def _files(folder) -> list[str]:
+    return sorted(str(p.relative_to(folder)) for p in folder.rglob("*"))
+
+
+def test_a_missing_input_is_refused_before_torch_is_imported(tmp_path):
+    code = ("import sys\nfrom physface.cli import main\n"
+            "try:\n    main(sys.argv[1:])\nexcept SystemExit as e:\n"
+            "    print('EXIT', e.code, 'torch' in sys.modules, file=sys.stderr)\n")  # fmt: skip
+    args = ["voxelize", "--face", str(tmp_path / "nothere.obj"), "--out-hexmesh", str(tmp_path / "o/h.npz"),
+            "--out-embedding", str(tmp_path / "o/e.npz")]  # fmt: skip
+    r = subprocess.run([sys.executable, "-c", code, *args], capture_output=True, text=True, timeout=120)
+    assert "EXIT 2 False" in r.stderr, r.stderr  # usage error, and torch never loaded
+    assert "nothere.obj" in r.stderr and "does not exist" in r.stderr and "Traceback" not in r.stderr
+    assert _files(tmp_path) == []
+
+
+def test_an_output_that_cannot_be_written_is_refused_before_the_work(tmp_path):
+    save_surface(tmp_path / "face.npz", *box_surface((12.0, 8.0, 8.0)))
+    (tmp_path / "blocker").write_text("a file")
+    (tmp_path / "folder").mkdir()
+    cases = {
+        "under a file": (["--out-hexmesh", str(tmp_path / "blocker/h.npz")], "blocker is a file"),
+        "a folder as a file": (["--out-hexmesh", str(tmp_path / "folder")], "is a folder, expected a file"),
+    }
+    for name, (out, msg) in cases.items():
+        r = CliRunner().invoke(main, ["voxelize", "--face", str(tmp_path / "face.npz"), "--spacing-mm", "2", *out,
+                                      "--out-embedding", str(tmp_path / "new/e.npz")])  # fmt: skip
+        assert r.exit_code == 2 and msg in r.output, (name, r.output)
+        assert "Traceback" not in r.output
+    assert _files(tmp_path) == ["blocker", "face.npz", "folder"]  # nothing made, not even the folder new/
+
+
+def test_a_truncated_model_sidecar_is_one_sentence(tmp_path):
+    good = {"config": {}, "network": {"n_expressions": 2}, "identities": ["a"]}
+    (tmp_path / "model.json").write_text(json.dumps(good)[:25])
+    (tmp_path / "model.pt").write_bytes(b"")
+    for name in ("hex.npz", "emb.npz", "meta.npz", "map.pt", "map.json", "w.npz"):
+        (tmp_path / name).write_bytes(b"")
+    args = ["infer", "--model", str(tmp_path / "model.pt"), "--model-meta", str(tmp_path / "model.json"),
+            "--identity", "a", "--hexmesh", str(tmp_path / "hex.npz"), "--embedding", str(tmp_path / "emb.npz"),
+            "--meta", str(tmp_path / "meta.npz"), "--mapping", str(tmp_path / "map.pt"), "--mapping-meta",
+            str(tmp_path / "map.json"), "--style", "a", "--weights", str(tmp_path / "w.npz"), "--out-dir",
+            str(tmp_path / "out")]  # fmt: skip
+    r = CliRunner().invoke(main, args)
+    assert r.exit_code == 1 and "model.json: not a readable model sidecar (model.json)" in r.output, r.output
+    assert "Traceback" not in r.output and not (tmp_path / "out").exists()
+    (tmp_path / "model.json").write_text(json.dumps({"config": {}, "identities": ["a"]}))
+    r = CliRunner().invoke(main, args)
+    assert r.exit_code == 1 and "missing key(s) network" in r.output, r.output
+
+
+def test_blendweights_far_outside_the_unit_range_are_refused(tmp_path):
+    """Percent instead of fractions can only be wrong; a little beyond [0, 1] may be meant (a warning)."""
+    from physface.infer import load_weights
+
+    save_npz(tmp_path / "w.npz", {"weights": np.full((3, 2), 40.0)})
+    with pytest.raises(InputError, match=r"w.npz: weights lie in \[40, 40\], far outside \[0, 1\]"):
+        load_weights(tmp_path / "w.npz", None, 2)
+    save_npz(tmp_path / "w.npz", {"weights": np.array([[0.2, 1.3], [0.0, 0.5]])})
+    np.testing.assert_array_equal(load_weights(tmp_path / "w.npz", None, 2)[:, 1], [1.3, 0.5])
