@@ -49,9 +49,28 @@ def test_table1_has_every_variant_and_the_rig(run):
     }
     expect = {"Linear Blendshape Rig", "N", "CS", "CSL", "CSW", "CSWL", "displacement", "single-id0", "yang2022-id0"}
     assert set(rows) == expect
-    assert all(np.isfinite(v) and 0 < v < 20 for v in rows.values())
+    # the rig row: the projection's own test residuals of the training identities, recomputed here
+    res = np.concatenate([np.load(run / f"results/{i}/project_blendshapes/weights.npz")["test_residual_mm"]
+                          for i in ("id0", "id1", "id2")])  # fmt: skip
+    assert abs(rows["Linear Blendshape Rig"] - res.mean()) < 1e-6
+    # a model's row: the mean of its per-frame errors, each frame scored against the noisy capture, so no model
+    # can go below the capture noise (0.05 mm per coordinate: a mean distance of 0.08 mm); every physics model
+    # starts from the identity's rig (expression_basis), so a few steps leave it near the rig
+    noise_floor = 0.05 * np.sqrt(8 / np.pi)  # mean length of a 3-D Gaussian vector
+    for name, value in rows.items():
+        if name != "Linear Blendshape Rig":
+            e = np.load(run / f"results/all/evaluate/models/{name}/evaluation.npz")["frame_errors"]
+            assert abs(value - e.mean()) < 1e-6 and len(e) == (10 if name.startswith(("single", "yang")) else 30)
+        assert 0.9 * noise_floor < value < 3.0 * rows["Linear Blendshape Rig"], (name, value, rows)
+    from physface.evaluate import disentanglement
+
     scores = json.loads((run / "results/all/evaluate/table1/disentanglement.json").read_text())
-    assert 0 <= scores["CSWL"]["knn_accuracy"] <= 1
+    ev = np.load(run / "results/all/evaluate/models/CSWL/evaluation.npz")
+    assert ev["codes"].shape[0] == len(ev["labels"])
+    assert sorted(np.unique(ev["labels"]).tolist()) == [0, 1, 2]  # every training style's codes
+    again = disentanglement(ev["codes"], ev["labels"])
+    assert scores["CSWL"]["knn_accuracy"] == pytest.approx(again["knn_accuracy"])
+    assert scores["CSWL"]["silhouette"] == pytest.approx(again["silhouette"])
     assert (run / "results/all/evaluate/main/tsne.png").stat().st_size > 1000
 
 

@@ -23,6 +23,9 @@ def test_saved_model_reconstructs_like_the_trainer(tmp_path):
     with torch.no_grad():
         ref, _, _ = tr.predict(1, torch.arange(5), warm=False)
     assert np.abs(faces - ref.numpy()).max() < 1e-4
+    # the result does not depend on what ran before (the first frame starts from rest, not a leftover cache)
+    reconstruct(ev, 1, ids[1].weights[::-1].copy(), batch=2)
+    assert np.array_equal(reconstruct(ev, 1, ids[1].weights, batch=2), faces)
     err = vertex_errors(faces, ids[1].frames_face)
     assert err.shape == (5,) and np.isfinite(err).all()
     codes, labels = modulation_codes(ev, np.concatenate([d.weights for d in ids]))
@@ -49,8 +52,10 @@ def test_cross_identity_uses_the_source_style_and_the_source_weights():
     tr = Trainer(ids, _config(steps=0))
     with torch.no_grad():
         tr.model.style_codes.copy_(torch.tensor([[2.0, 0, 0, 0], [-2.0, 0, 0, 0]]))
-        truth_transfer = reconstruct(tr, 0, ids[0].weights[:3], style=tr.model.style_codes[1])
-        truth_retarget = reconstruct(tr, 0, ids[1].weights[:3])
+        # the truth from the model's forward pass (each frame from rest), not from reconstruct() under test
+        f3 = torch.arange(3)
+        truth_transfer = tr.predict(0, f3, style=tr.model.style_codes[1].expand(3, -1), warm=False)[0].numpy()
+        truth_retarget = tr.predict(0, f3, weights=torch.as_tensor(ids[1].weights[:3]), warm=False)[0].numpy()
     V = truth_transfer.shape[1]
     rng = np.random.default_rng(3)
     neutral, expr = ids[0].frames_face[0], ids[0].frames_face[0] + rng.normal(size=(2, V, 3))
@@ -100,3 +105,17 @@ def test_per_model_evaluations_gather_into_the_same_table(tmp_path):
     assert gathered["table"][0][0] == "Linear Blendshape Rig"
     assert abs(gathered["table"][1][1] - direct["table"][1][1]) < 1e-5
     assert (tmp_path / "gathered/table1.csv").read_text().splitlines()[0] == "method,vertex_error_mm"
+
+
+def test_the_scatter_pairs_each_single_model_with_its_own_identity_frames():
+    """Identities whose names sort otherwise than their training order (id10 before id2)."""
+    from physface.evaluate import scatter_pairs
+
+    rig = {"id2": np.zeros(3), "id10": np.zeros(2)}  # training order: id2 (frames 0-2), then id10 (3-4)
+    multi = {"name": "CSWL", "identities": ["id2", "id10"], "frame_errors": np.arange(5.0)}
+    singles = [{"name": "single-id10", "identities": ["id10"], "frame_errors": np.array([10.0, 11.0])},
+               {"name": "single-id2", "identities": ["id2"], "frame_errors": np.array([20.0, 21.0, 22.0])}]
+    pairs = scatter_pairs([multi, *singles], rig)
+    assert [(m.tolist(), s.tolist()) for m, s in pairs] == [([3.0, 4.0], [10.0, 11.0]), ([0.0, 1.0, 2.0],
+                                                                                          [20.0, 21.0, 22.0])]
+    assert scatter_pairs(singles, rig) == []

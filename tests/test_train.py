@@ -376,3 +376,58 @@ def test_a_corrupt_checkpoint_names_the_file_and_the_remedy(identities, tmp_path
         run_training(identities, _config(steps=1), "cpu", tmp_path / "m.pt", tmp_path / "m.json",
                      tmp_path / "log.json", tmp_path / "ck.pt")  # fmt: skip
     assert sorted(p.name for p in tmp_path.iterdir()) == ["ck.pt"]
+
+
+class _RotateAndBend(torch.nn.Module):
+    """An analytic map phi: material -> canonical, ``phi(x) = R0 x + (0, 0, kappa x0^2)`` (a rotation and a bend),
+    with its exact Jacobian ``R0 + 2 kappa x0 e_z e_x^T``."""
+
+    def __init__(self, R0: np.ndarray, kappa: float):
+        super().__init__()
+        self.register_buffer("R0", torch.as_tensor(R0, dtype=torch.float32))
+        self.kappa = kappa
+
+    def forward(self, x):
+        y = x @ self.R0.T
+        return y + self.kappa * torch.stack([torch.zeros_like(x[:, 0]), torch.zeros_like(x[:, 0]), x[:, 0] ** 2], -1)
+
+    def jacobian(self, x: np.ndarray) -> np.ndarray:
+        J = np.broadcast_to(self.R0.double().numpy(), (len(x), 3, 3)).copy()
+        J[:, 2, 0] += 2 * self.kappa * x[:, 0]
+        return J
+
+
+@pytest.mark.parametrize("variant", ["N", "CS", "CSW"])
+def test_the_canonical_space_and_the_warp_with_an_analytic_map(identities, variant):
+    """N queries the network at the material Gauss points, CS at phi(X), CSW at phi(X) and warps the canonical
+    actuation back as ``R^T A R`` with R = polar(d phi / dx) (Eq. 3); a transposed warp or a material-space
+    fallback fails here."""
+    from dataclasses import replace as dc_replace
+
+    from scipy.linalg import polar
+    from scipy.spatial.transform import Rotation
+
+    R0 = Rotation.from_rotvec(np.deg2rad(40.0) * np.array([1.0, 1.0, 0.0]) / np.sqrt(2)).as_matrix()
+    phi = _RotateAndBend(R0, kappa=0.01)
+    data = [dc_replace(d, mapping=phi) for d in identities]
+    tr = Trainer(data, _config(variant=variant, steps=0))
+    p = tr.ids[0]
+    G = p.data.hexmesh.gauss_points().reshape(-1, 3)
+    want_X = G if variant == "N" else phi(torch.as_tensor(G, dtype=torch.float32)).double().numpy()
+    np.testing.assert_allclose(p.X.double().numpy(), want_X, atol=1e-4)
+    a0 = torch.tensor([0.2, 0.0, -0.1, 0.0, 0.0, 0.15])  # canonical A - I: (xx, yy, zz, yz, xz, xy)
+    tr.model.field = lambda X, m, b=None: a0.expand(m.shape[0], X.shape[-2], 6)
+    with torch.no_grad():
+        A = tr.constraints(0, p.weights[:2])[0].reshape(2, -1, 3, 3).numpy()
+    Ac = np.eye(3) + np.array([[0.2, 0.15, 0.0], [0.15, 0.0, 0.0], [0.0, 0.0, -0.1]])
+    if variant == "CSW":
+        R = np.stack([polar(J)[0] for J in phi.jacobian(G)])
+        want = np.einsum("nji,jk,nkl->nil", R, Ac, R)  # R^T Ac R per point
+        transposed = np.einsum("nij,jk,nlk->nil", R, Ac, R)  # R Ac R^T: the wrong order
+        assert np.abs(want - transposed).max() > 0.05  # the test tells the two apart
+        assert p.R is not None and np.abs(np.linalg.det(R) - 1).max() < 1e-9
+    else:
+        want = np.broadcast_to(Ac, (len(G), 3, 3))
+        assert p.R is None
+    np.testing.assert_allclose(A[0], want, atol=1e-5)
+    np.testing.assert_allclose(A[1], want, atol=1e-5)

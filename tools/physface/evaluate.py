@@ -44,7 +44,8 @@ def load_model(model_path, meta_path, identities: list[IdentityData], device="cp
 def reconstruct(trainer: Trainer, k: int, weights: np.ndarray, batch: int = 8, style: torch.Tensor | None = None
                 ) -> np.ndarray:  # fmt: skip
     """Faces (T,V,3) [mm] of identity k driven by blendweights (T,K), frames in order, in its own style or in
-    the style code ``style`` (style_dim,) (style transfer)."""
+    the style code ``style`` (style_dim,) (style transfer). The first frame starts from the rest shape, every
+    later batch from the last solved frame: the result does not depend on earlier calls."""
     out = []
     p = trainer.ids[k]
     T = len(weights)
@@ -52,8 +53,8 @@ def reconstruct(trainer: Trainer, k: int, weights: np.ndarray, batch: int = 8, s
         p.cache = p.sim.rest.expand(T, -1, -1).clone()
     for s in range(0, T, batch):
         frames = torch.arange(s, min(T, s + batch))
-        if p.cache is not None and s > 0:  # warm start every frame of the batch from the last solved frame
-            p.cache[frames] = p.cache[s - 1].clone()
+        if p.cache is not None:  # warm start every frame of the batch from the last solved frame (the first: rest)
+            p.cache[frames] = p.cache[s - 1].clone() if s > 0 else p.sim.rest
         codes = None if style is None else style.to(trainer.device).expand(len(frames), -1)
         face, _, _ = trainer.predict(k, frames, weights=torch.as_tensor(weights[frames.numpy()]), style=codes)
         out.append(face.cpu().numpy())
@@ -262,7 +263,7 @@ def write_report(results: list[dict], rig_residuals: dict[str, np.ndarray], out_
         save_npz(out_dir / "errors.npz", {f"frames_{k}": v for k, v in per_frame.items()})
         with atomic_path(out_dir / "disentanglement.json") as tmp:
             tmp.write_text(json.dumps(scores, indent=2))
-        _plots(per_frame, embeddings, out_dir)
+        _plots(per_frame, embeddings, out_dir, scatter_pairs(results, rig_residuals))
     return {"table": rows, "disentanglement": scores, "cross_identity": cross}
 
 
@@ -300,7 +301,26 @@ def _cross_markdown(cross: list[dict]) -> str:
     return out
 
 
-def _plots(per_frame: dict, embeddings: dict, out_dir) -> None:
+def scatter_pairs(results: list[dict], rig_residuals: dict[str, np.ndarray], multi: str = "CSWL") -> list:
+    """(multi-identity frame errors, single-identity frame errors) per single-identity model, the same test frames
+    of the same identity: the multi-identity model's frames are concatenated in training order (the order of
+    ``rig_residuals``), a single model's are its identity's."""
+    by_name = {r["name"]: r for r in results}
+    if multi not in by_name:
+        return []
+    start, offsets = 0, {}
+    for name, res in rig_residuals.items():
+        offsets[name] = (start, start + len(res))
+        start += len(res)
+    pairs = []
+    for r in results:
+        if r["name"].startswith("single") and len(r["identities"]) == 1 and r["identities"][0] in offsets:
+            a, b = offsets[r["identities"][0]]
+            pairs.append((np.asarray(by_name[multi]["frame_errors"][a:b]), np.asarray(r["frame_errors"])))
+    return pairs
+
+
+def _plots(per_frame: dict, embeddings: dict, out_dir, pairs: list) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -308,11 +328,9 @@ def _plots(per_frame: dict, embeddings: dict, out_dir) -> None:
 
     from .io import atomic_path
 
-    singles = sorted(k for k in per_frame if k.startswith("single"))
     fig, ax = plt.subplots(figsize=(4, 4))
-    if "CSWL" in per_frame and singles:
-        s = np.concatenate([per_frame[k] for k in singles])
-        m = per_frame["CSWL"][: len(s)]
+    if pairs:
+        m, s = (np.concatenate(v) for v in zip(*pairs))
         ax.scatter(m, s, s=6)
         lim = float(max(s.max(), m.max()) * 1.05)
         ax.plot([0, lim], [0, lim], "k:")
