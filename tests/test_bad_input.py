@@ -75,3 +75,38 @@ def test_blendweights_far_outside_the_unit_range_are_refused(tmp_path):
         load_weights(tmp_path / "w.npz", None, 2)
     save_npz(tmp_path / "w.npz", {"weights": np.array([[0.2, 1.3], [0.0, 0.5]])})
     np.testing.assert_array_equal(load_weights(tmp_path / "w.npz", None, 2)[:, 1], [1.3, 0.5])
+
+
+def test_a_face_in_centimetres_is_refused_by_the_mapping_and_the_projection(tmp_path):
+    """A neutral in cm against a template (or expressions) in mm: one sentence naming the file, before the work."""
+    V, F = box_surface((60.0, 80.0, 50.0))
+    save_npz(tmp_path / "template.npz", {"face_vertices": V})
+    save_surface(tmp_path / "face_cm.npz", V / 10.0, F)
+    r = CliRunner().invoke(main, ["pretrain-mapping", "--face", str(tmp_path / "face_cm.npz"), "--template",
+                                  str(tmp_path / "template.npz"), "--out-model", str(tmp_path / "o/m.pt"),
+                                  "--out-meta", str(tmp_path / "o/m.json"), "--out-report",
+                                  str(tmp_path / "o/r.json")])  # fmt: skip
+    assert r.exit_code == 1 and "face_cm.npz: the face spans" in r.output and "0.1x the size" in r.output, r.output
+    save_surface(tmp_path / "face.npz", V, F)
+    save_npz(tmp_path / "expr.npz", {"face": np.stack([V, V + 1.0]) / 10.0})
+    cap = {"face": np.stack([V, V]), "sequence": np.zeros(2, np.int64)}
+    save_npz(tmp_path / "train.npz", cap)
+    save_npz(tmp_path / "test.npz", cap)
+    r = CliRunner().invoke(main, ["project-blendshapes", "--face", str(tmp_path / "face.npz"), "--expressions",
+                                  str(tmp_path / "expr.npz"), "--train", str(tmp_path / "train.npz"), "--test",
+                                  str(tmp_path / "test.npz"), "--out-weights", str(tmp_path / "o/w.npz")])  # fmt: skip
+    assert r.exit_code == 1 and "expr.npz: the expressions span" in r.output, r.output
+    assert not (tmp_path / "o").exists()
+
+
+def test_a_hexmesh_whose_cells_contradict_its_nodes_is_refused(tmp_path):
+    from physface.lattice import HexMesh, box_lattice
+
+    mesh = box_lattice((2, 2, 2), 3.0)
+    mesh.to_npz(tmp_path / "ok.npz")
+    assert HexMesh.from_npz(tmp_path / "ok.npz").n_hexes == 8
+    ijk = mesh.ijk.copy()
+    ijk[5] += (1, 0, 0)
+    HexMesh(mesh.nodes, mesh.hexes, mesh.spacing, mesh.origin, ijk).to_npz(tmp_path / "bad.npz")
+    with pytest.raises(InputError, match=r"bad.npz: 1 hexes disagree with their cell ijk \(hex 5: a corner 3 mm"):
+        HexMesh.from_npz(tmp_path / "bad.npz")

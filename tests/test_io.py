@@ -71,3 +71,16 @@ def test_an_output_under_a_file_is_an_input_error(tmp_path):
     (tmp_path / "blocker").write_text("a file, not a folder")
     with pytest.raises(InputError, match="blocker/out.npz: cannot create its folder"):
         save_npz(tmp_path / "blocker" / "out.npz", {"x": np.zeros(1)})
+
+
+def test_a_non_manifold_surface_is_warned_about(tmp_path, caplog):
+    from conftest import box_surface
+    from physface.io import load_surface, non_manifold_edges, save_surface
+
+    V, F = box_surface((2.0, 2.0, 2.0))
+    assert non_manifold_edges(F) == 0
+    fin = np.array([[F[0, 0], F[0, 1], len(V)]])  # a third triangle on the edge (F[0,0], F[0,1])
+    save_surface(tmp_path / "fin.npz", np.vstack([V, [[5.0, 5.0, 5.0]]]), np.vstack([F, fin]))
+    with caplog.at_level("WARNING"):
+        load_surface(tmp_path / "fin.npz")
+    assert "fin.npz: 1 non-manifold edges" in caplog.text

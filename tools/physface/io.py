@@ -6,6 +6,7 @@ Every ``.npz`` written by a stage carries a ``schema_version`` key and is read w
 
 from __future__ import annotations
 
+import logging
 import os
 import tempfile
 from collections.abc import Iterable, Mapping
@@ -16,6 +17,8 @@ from pathlib import Path
 import numpy as np
 
 SCHEMA_VERSION = 1
+
+log = logging.getLogger("physface.io")
 
 
 class InputError(ValueError):
@@ -184,6 +187,23 @@ def load_json(path: str | os.PathLike, required: Iterable[str] = (), what: str =
     return data
 
 
+SCALE_MISMATCH = 3.0
+"""Two point sets of one face whose spreads differ by more than this factor are in different units (mm vs cm)."""
+
+
+def check_same_scale(path, points: np.ndarray, ref_path, ref: np.ndarray, what: str = "the face") -> None:
+    """InputError naming ``path`` when ``points`` (..., 3) and ``ref`` (..., 3) differ in spread (RMS distance from
+    their centroid) by more than :data:`SCALE_MISMATCH`: millimetres and centimetres (or metres) mixed."""
+    def spread(P):
+        P = np.asarray(P, np.float64).reshape(-1, 3)
+        return float(np.sqrt(((P - P.mean(0)) ** 2).sum(1).mean()))
+
+    a, b = spread(points), spread(ref)
+    if not (b / SCALE_MISMATCH <= a <= b * SCALE_MISMATCH):
+        raise InputError(path, f"{what} spans {a:.3g} (RMS from its centre) against {b:.3g} in {ref_path}: "
+                               f"{a / b:.3g}x the size; every input is in millimetres (cm or m given?)")  # fmt: skip
+
+
 def load_surface(path: str | os.PathLike, scale: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
     """Read a triangle surface from OBJ, PLY, OFF, STL or ``.npz`` (keys ``vertices``, ``faces``).
 
@@ -213,7 +233,18 @@ def load_surface(path: str | os.PathLike, scale: float = 1.0) -> tuple[np.ndarra
     V = np.ascontiguousarray(V, dtype=np.float64) * float(scale)
     F = np.ascontiguousarray(F, dtype=np.int64)
     check_surface(path, V, F)
+    n_bad = non_manifold_edges(F)
+    if n_bad:
+        log.warning("%s: %d non-manifold edges (shared by more than two triangles): inside/outside and the lip "
+                    "contact surface may be wrong there", path, n_bad)  # fmt: skip
     return V, F
+
+
+def non_manifold_edges(F: np.ndarray) -> int:
+    """The number of edges of the triangles F (m,3) shared by more than two of them."""
+    E = np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1)
+    _, counts = np.unique(E, axis=0, return_counts=True)
+    return int((counts > 2).sum())
 
 
 def check_surface(path, V: np.ndarray, F: np.ndarray) -> None:

@@ -143,6 +143,14 @@ class HexMesh:
             raise InputError(path, f"hex node indices out of range [0, {mesh.n_nodes})")
         if not np.isfinite(mesh.nodes).all():
             raise InputError(path, "nodes hold NaN or infinite coordinates")
+        # the rest lattice is regular: corner c of hex e lies at origin + h (ijk_e + corner_c)
+        want = mesh.origin + mesh.spacing * (mesh.ijk[:, None, :] + VTK_CORNERS[None, :, :])
+        err = np.abs(mesh.nodes[mesh.hexes] - want).max(axis=(1, 2)) if len(mesh.hexes) else np.zeros(0)
+        bad = np.flatnonzero(err > 1e-6 * max(1.0, mesh.spacing))
+        if len(bad):
+            raise InputError(path, f"{len(bad)} hexes disagree with their cell ijk (hex {bad[0]}: a corner "
+                                   f"{err[bad[0]]:.3g} mm from origin_mm + spacing_mm * (ijk + corner); VTK corner "
+                                   "order expected)")  # fmt: skip
         return mesh
 
 

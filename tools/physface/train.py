@@ -948,6 +948,11 @@ def load_identity(name, hexmesh, embedding, capture, meta, weights, mapping, map
         raise InputError(capture, f"face must be (T,{V},3) to match the embedding, got {cap['face'].shape}")
     if len(w) != len(cap["face"]):
         raise InputError(weights, f"train_weights has {len(w)} frames, the capture {len(cap['face'])}")
+    if w.ndim != 2:
+        raise InputError(weights, f"train_weights must be (T,K), got {w.shape}")
+    if "expression_names" in m and len(m["expression_names"]) != w.shape[1]:
+        raise InputError(weights, f"train_weights has {w.shape[1]} blendweights per frame, {meta} names "
+                                  f"{len(m['expression_names'])} expressions: projected onto another rig")  # fmt: skip
     seq = cap.get("sequence")
     if seq is not None and seq.shape != (len(cap["face"]),):
         raise InputError(capture, f"sequence must be ({len(cap['face'])},), got {seq.shape}")

@@ -46,7 +46,7 @@ def command(face, skull, mandible, template, out_model, out_meta, out_report, co
     """
     import torch
 
-    from ..io import InputError, atomic_path, load_npz, load_surface
+    from ..io import InputError, atomic_path, check_same_scale, load_npz, load_surface
     from ..mapping import BONES, MappingConfig, fit_mapping
 
     try:
@@ -63,6 +63,7 @@ def command(face, skull, mandible, template, out_model, out_meta, out_report, co
         if key not in tdata:
             raise InputError(template, f"has no {key}, but --{n} was given")
         tpl[n] = tdata[key]
+        check_same_scale(paths[n], surfaces[n][0], template, tpl[n], what=f"the {n}")
     if not any(b in surfaces for b in BONES):
         log.info("no bones given: elastic samples inside the face within %g mm of the skin",
                  config.boneless_shell_depth_mm)  # fmt: skip

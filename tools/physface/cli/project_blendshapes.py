@@ -47,7 +47,7 @@ def command(face, expressions, train, test, meta, out_weights, out_report, confi
         --test results/id0/capture/test.npz --out-weights results/id0/project_blendshapes/weights.npz
     """
     from ..blendshapes import ProjectConfig, project_capture
-    from ..io import atomic_path, load_npz, save_npz
+    from ..io import atomic_path, check_same_scale, load_npz, save_npz
 
     try:
         config = ProjectConfig.from_dict(config_option(config_json))
@@ -59,6 +59,10 @@ def command(face, expressions, train, test, meta, out_weights, out_report, confi
     expr_d = load_npz(expressions, required=("face",))
     splits = {s: load_npz(paths[s], required=("face", "sequence")) for s in ("train", "test")}
     names = load_npz(meta, required=("expression_names",))["expression_names"] if meta else None
+    neutral = face_d["vertices"]
+    check_same_scale(expressions, expr_d["face"], face, neutral, what="the expressions")
+    for s in ("train", "test"):
+        check_same_scale(paths[s], splits[s]["face"], face, neutral, what="the captured faces")
     arrays, report = project_capture(face_d, expr_d, splits, config, names=names, paths=paths)
 
     with ExitStack() as stack:
