@@ -74,6 +74,23 @@ class ContactStats:
     """With ``solve(keep_state=True)``: (Equilibrium, barrier Hessian on the proxy) at the result, for the adjoint."""
 
 
+def lip_submesh(faces: np.ndarray, lip_mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The face triangles wholly in the lip mask, reindexed (Fc,3) int32, and the face vertices they use (Vc,)."""
+    tri = faces[lip_mask[faces].all(axis=1)]
+    if len(tri) == 0:
+        raise InputError(None, "the lip mask holds no whole triangle of the face")
+    used = np.unique(tri)
+    remap = np.full(len(lip_mask), -1)
+    remap[used] = np.arange(len(used))
+    return remap[tri].astype(np.int32), used
+
+
+def lip_proxy(W_face: sp.spmatrix, faces: np.ndarray, lip_mask: np.ndarray):
+    """Collision proxy of the lips: the rows of the face embedding of the lip submesh, its triangles, vertices."""
+    tri, used = lip_submesh(faces, lip_mask)
+    return sp.csr_matrix(W_face)[used], tri, used
+
+
 class ContactSolver:
     """IPC contact on the embedded collision proxy of one lattice.
 
@@ -81,6 +98,16 @@ class ContactSolver:
     proxy_weights : sparse (Vc,N) trilinear weights of the collision proxy vertices
     proxy_faces : (Fc,3) triangles over the proxy vertices
     """
+
+    @classmethod
+    def for_lips(cls, sim: ShapeTargetingSim, W_face: sp.spmatrix, faces: np.ndarray, lip_mask: np.ndarray,
+                 config: ContactConfig | dict | None = None) -> ContactSolver:  # fmt: skip
+        """The solver of the lips: the collision proxy is the lip submesh of the embedded face (``W_face`` (V,N)
+        its embedding, ``faces`` its triangles, ``lip_mask`` (V,) bool); ``config`` a ContactConfig or its
+        fields. Inference, training and simulate set up contact this one way."""
+        Wc, tri, _ = lip_proxy(W_face, faces, lip_mask)
+        cfg = config if isinstance(config, ContactConfig) else ContactConfig.from_dict(config)
+        return cls(sim, Wc, tri, cfg)
 
     def __init__(self, sim: ShapeTargetingSim, proxy_weights: sp.spmatrix, proxy_faces: np.ndarray,
                  config: ContactConfig = ContactConfig()):  # fmt: skip

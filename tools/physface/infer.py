@@ -15,13 +15,12 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.sparse as sp
 import torch
 from scipy.spatial import cKDTree
 from tqdm.auto import tqdm
 
 from .config import build_config
-from .contact import ContactConfig, ContactSolver
+from .contact import ContactConfig, ContactSolver, lip_submesh
 from .io import InputError
 from .sim import ConvergenceError
 from .train import Trainer
@@ -91,23 +90,6 @@ def gauss_point_mask(face_mask: np.ndarray, face: np.ndarray, gauss_points: np.n
     return face_mask[idx].astype(np.float64)
 
 
-def lip_submesh(faces: np.ndarray, lip_mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The face triangles wholly in the lip mask, reindexed (Fc,3) int32, and the face vertices they use (Vc,)."""
-    tri = faces[lip_mask[faces].all(axis=1)]
-    if len(tri) == 0:
-        raise InputError(None, "the lip mask holds no whole triangle of the face")
-    used = np.unique(tri)
-    remap = np.full(len(lip_mask), -1)
-    remap[used] = np.arange(len(used))
-    return remap[tri].astype(np.int32), used
-
-
-def lip_proxy(W_face: sp.spmatrix, faces: np.ndarray, lip_mask: np.ndarray):
-    """Collision proxy of the lips: the rows of the face embedding of the lip submesh, its triangles, vertices."""
-    tri, used = lip_submesh(faces, lip_mask)
-    return sp.csr_matrix(W_face)[used], tri, used
-
-
 @dataclass
 class Animation:
     """face (T,V,3) [mm]; nodes (T,N,3) [mm]; per-frame stats (arrays of length T); jaw (T,4,4) world mandible
@@ -168,8 +150,7 @@ def animate(trainer: Trainer, weights: np.ndarray, style: torch.Tensor, cfg: Inf
             if lip_mask is None:
                 raise InputError(None, "IPC needs the lip mask (capture meta.npz)")
             Wf = p.data.embedding["face"].matrix(p.data.hexmesh.hexes, p.sim.N)
-            Wc, tri, _ = lip_proxy(Wf, p.data.faces, lip_mask)
-            solver = ContactSolver(p.sim, Wc, tri, ContactConfig.from_dict(cfg.contact))
+            solver = ContactSolver.for_lips(p.sim, Wf, p.data.faces, lip_mask, cfg.contact)
             x_prev = p.data.hexmesh.nodes.copy()
             xs, st = [], []
             for t in tqdm(range(T), desc="infer ipc", disable=not progress):

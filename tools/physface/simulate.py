@@ -191,14 +191,12 @@ def run_simulation(inputs: SimulationInputs, config: SimConfig, device="cpu", ba
 
 
 def _run_contact(inputs, sim, targets, lips, contact, progress) -> SimulationResult:
-    from .contact import ContactConfig, ContactSolver, solve_sequence
-    from .infer import lip_proxy
+    from .contact import ContactSolver, solve_sequence
 
     if inputs.embedding is None or "face" not in inputs.embedding:
-        raise ValueError("contact needs the embedded face (--embedding with a face)")
+        raise InputError(None, "contact needs the embedded face (--embedding with a face)")
     Wf = inputs.embedding["face"].matrix(inputs.hexmesh.hexes, sim.N)
-    Wc, tri, _ = lip_proxy(Wf, inputs.embedding.faces["face"], lips)
-    solver = ContactSolver(sim, Wc, tri, ContactConfig.from_dict(contact))
+    solver = ContactSolver.for_lips(sim, Wf, inputs.embedding.faces["face"], lips, contact)
     T = len(inputs.A)
     A = torch.as_tensor(inputs.A, device=sim.device)
     nodes, stats = solve_sequence(solver, A, targets(np.arange(T)), inputs.hexmesh.nodes.copy(), progress=progress)

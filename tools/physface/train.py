@@ -294,13 +294,11 @@ class _Prepared:
                     self.neutral.to(torch.float32)[None]  # fmt: skip
         self.contact = self.contact_cache = None
         if cfg.contact is not None and self.sim is not None:
-            from .contact import ContactConfig, ContactSolver
-            from .infer import lip_proxy
+            from .contact import ContactSolver
 
             if data.lip_mask is None:
                 raise InputError(None, f"identity {data.name}: contact training needs its lip mask (meta lip_mask)")
-            Wc, tri, _ = lip_proxy(sp.csr_matrix(Wf), data.faces, data.lip_mask)
-            self.contact = ContactSolver(self.sim, Wc, tri, ContactConfig.from_dict(cfg.contact))
+            self.contact = ContactSolver.for_lips(self.sim, Wf, data.faces, data.lip_mask, cfg.contact)
             # per frame the last contact solution: collision-free by construction, the next solve starts there
             self.contact_cache = np.broadcast_to(mesh.nodes, (T, *mesh.nodes.shape)).copy()
 
