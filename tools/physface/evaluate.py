@@ -154,7 +154,7 @@ def cross_identity(trainer: Trainer, trained_on: list[str], identities: dict, tr
     return rows
 
 
-def test_identity(train_data: IdentityData, test_capture: dict, test_weights: np.ndarray) -> IdentityData:
+def held_out_frames(train_data: IdentityData, test_capture: dict, test_weights: np.ndarray) -> IdentityData:
     """The same identity with its test frames in place of the training frames."""
     return replace(train_data, frames_face=test_capture["face"], frames_jaw=test_capture["mandible"],
                    weights=test_weights, sequence=test_capture.get("sequence"), lattice_fit=None)  # fmt: skip
@@ -178,7 +178,7 @@ def evaluate_model(name: str, model_path, meta_path, identities: dict, device="c
         from .io import InputError
 
         raise InputError(meta_path, f"trained on {missing}, which the evaluation was not given")
-    test_data = [test_identity(identities[n][0], identities[n][1], identities[n][2]["test_weights"])
+    test_data = [held_out_frames(identities[n][0], identities[n][1], identities[n][2]["test_weights"])
                  for n in trained_on]  # fmt: skip
     ev = load_model(model_path, meta_path, test_data, device=device)
     errs = [vertex_errors(reconstruct(ev, k, d.weights), d.frames_face) for k, d in enumerate(test_data)]
