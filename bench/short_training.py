@@ -24,14 +24,15 @@ from physface.train import TrainConfig, Trainer, load_identity
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def load_run(run: Path, names: list[str], with_fit: bool):
+def load_run(run: Path, names: list[str], with_fit: bool, with_expressions: bool = False):
     data = []
     for n in names:
         r = run / "results" / n
         data.append(load_identity(n, r / "voxelize/hexmesh.npz", r / "voxelize/embedding.npz", r / "capture/train.npz",
                                   r / "capture/meta.npz", r / "project_blendshapes/weights.npz",
                                   r / "pretrain_mapping/mapping.pt", r / "pretrain_mapping/mapping.json",
-                                  lattice_fit=r / "fit_lattice/lattice_fit.npz" if with_fit else None))  # fmt: skip
+                                  lattice_fit=r / "fit_lattice/lattice_fit.npz" if with_fit else None,
+                                  expressions=r / "capture/expressions.npz" if with_expressions else None))  # fmt: skip
     return data
 
 
@@ -51,7 +52,7 @@ def main() -> None:
         over["steps"] = a.steps
     cfg = TrainConfig.from_dict(over)
     names = a.identities.split(",")
-    tr = Trainer(load_run(a.run, names, cfg.fit_steps > 0 and cfg.switches["physics"]), cfg)
+    tr = Trainer(load_run(a.run, names, cfg.fit_steps > 0 and cfg.switches["physics"], cfg.expression_basis), cfg)
     t0 = time.perf_counter()
 
     while tr.step < tr.total_steps and tr.stopped is None:
