@@ -55,3 +55,22 @@ def test_bad_values_are_refused(patch):
         cfg.setdefault(k, {}).update(v)
     with pytest.raises(jsonschema.ValidationError):
         jsonschema.validate(cfg, SCHEMA)
+
+
+def test_a_mistyped_config_key_is_one_line_with_the_nearest_key(tmp_path):
+    import os
+    import shutil
+    import subprocess
+    import sys
+
+    snakemake = shutil.which("snakemake", path=os.path.dirname(sys.executable)) or shutil.which("snakemake")
+    if snakemake is None:
+        pytest.skip("snakemake is not installed")
+    (tmp_path / "bad.yaml").write_text("voxelize:\n  spacing_mmm: 5\n")
+    cmd = [snakemake, "-n", "--snakefile", str(ROOT / "Snakefile"), "--configfile", str(ROOT / "config.yaml"),
+           str(tmp_path / "bad.yaml"), "--directory", str(tmp_path)]  # fmt: skip
+    out = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    text = out.stdout + out.stderr
+    assert out.returncode != 0
+    assert "unknown config key voxelize.spacing_mmm; did you mean voxelize.spacing_mm?" in text, text
+    assert len(text.splitlines()) < 12 and "additionalProperties" not in text, text

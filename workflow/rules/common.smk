@@ -3,8 +3,32 @@ import json
 import os
 import sys
 
+import difflib
+
+import yaml
+from snakemake.exceptions import WorkflowError
 from snakemake.utils import validate
 
+
+def check_config_keys(values, schema, where=""):
+    """A mistyped key in one line with the nearest known one (the schema's own error prints all of it)."""
+    props = schema.get("properties", {})
+    for key, value in values.items():
+        if key not in props:
+            if schema.get("additionalProperties", True) is False:
+                near = difflib.get_close_matches(str(key), list(props), n=1)
+                hint = (
+                    f"did you mean {where}{near[0]}?"
+                    if near
+                    else "known: " + ", ".join(props)
+                )
+                raise WorkflowError(f"unknown config key {where}{key}; {hint}")
+        elif isinstance(value, dict) and isinstance(props[key], dict):
+            check_config_keys(value, props[key], f"{where}{key}.")
+
+
+with open(workflow.source_path("../schemas/config.schema.yaml")) as fh:
+    check_config_keys(config, yaml.safe_load(fh))
 validate(config, workflow.source_path("../schemas/config.schema.yaml"))
 
 

@@ -39,10 +39,10 @@ def command(face, skull, mandible, template, out_model, out_meta, out_report, co
     Example:
 
     \b
-        physface pretrain-mapping --face results/id0/capture/face.npz --skull results/id0/capture/skull.npz
-        --mandible results/id0/capture/mandible.npz --template results/id0/capture/template.npz
-        --out-model results/id0/pretrain_mapping/mapping.pt --out-meta results/id0/pretrain_mapping/mapping.json
-        --out-report results/id0/pretrain_mapping/mapping_report.json
+        physface pretrain-mapping --face results/id0/capture/face.npz --skull results/id0/capture/skull.npz \\
+            --mandible results/id0/capture/mandible.npz --template results/id0/capture/template.npz \\
+            --out-model results/id0/pretrain_mapping/mapping.pt --out-meta results/id0/pretrain_mapping/mapping.json \\
+            --out-report results/id0/pretrain_mapping/mapping_report.json
     """
     import torch
 

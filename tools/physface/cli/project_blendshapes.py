@@ -42,9 +42,9 @@ def command(face, expressions, train, test, meta, out_weights, out_report, confi
     Example:
 
     \b
-        physface project-blendshapes --face results/id0/capture/face.npz
-        --expressions results/id0/capture/expressions.npz --train results/id0/capture/train.npz
-        --test results/id0/capture/test.npz --out-weights results/id0/project_blendshapes/weights.npz
+        physface project-blendshapes --face results/id0/capture/face.npz \\
+            --expressions results/id0/capture/expressions.npz --train results/id0/capture/train.npz \\
+            --test results/id0/capture/test.npz --out-weights results/id0/project_blendshapes/weights.npz
     """
     from ..blendshapes import ProjectConfig, project_capture
     from ..io import atomic_path, check_same_scale, load_npz, save_npz

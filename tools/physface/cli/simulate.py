@@ -58,8 +58,8 @@ def command(hexmesh, embedding, actuation, jaw, fixed, ipc_lips, contact_json, o
     Example:
 
     \b
-        physface simulate --hexmesh results/id0/voxelize/hexmesh.npz
-        --embedding results/id0/voxelize/embedding.npz --actuation A.npz --jaw jaw.npz --out sim.npz
+        physface simulate --hexmesh results/id0/voxelize/hexmesh.npz \\
+            --embedding results/id0/voxelize/embedding.npz --actuation A.npz --jaw jaw.npz --out sim.npz
     """
     from ..sim import SimConfig
     from ..simulate import SimulationInputs, run_simulation

@@ -38,8 +38,8 @@ def command(identity, config_json, out_capture, out_truth, device, seed, progres
     Example:
 
     \b
-        physface synth --identity id0 --config '{"seed": 0}'
-        --out-capture results/id0/capture --out-truth results/id0/truth
+        physface synth --identity id0 --config '{"seed": 0}' \\
+            --out-capture results/id0/capture --out-truth results/id0/truth
     """
     import torch
 

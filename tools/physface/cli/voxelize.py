@@ -59,9 +59,9 @@ def command(
     Example:
 
     \b
-        physface voxelize --face face.obj --skull skull.obj --mandible jaw.obj --spacing-mm 3
-        --out-hexmesh results/id0/voxelize/hexmesh.npz --out-embedding results/id0/voxelize/embedding.npz
-        --out-vtu results/id0/voxelize/lattice.vtu
+        physface voxelize --face face.obj --skull skull.obj --mandible jaw.obj --spacing-mm 3 \\
+            --out-hexmesh results/id0/voxelize/hexmesh.npz --out-embedding results/id0/voxelize/embedding.npz \\
+            --out-vtu results/id0/voxelize/lattice.vtu
     """
     from ..io import load_surface
     from ..voxelize import VoxelizeConfig, voxelize, write_vtu
