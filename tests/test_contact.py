@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import ipctk  # noqa: F401  (a dependency: missing it is a failure, not a skip)
 import numpy as np
 import pytest
 import torch
@@ -9,8 +10,6 @@ from conftest import make_two_blocks
 from physface.actuation import identity_actuation
 from physface.contact import ContactConfig, ContactSolver
 from physface.sim import ShapeTargetingSim, SimConfig
-
-ipctk = pytest.importorskip("ipctk", reason="the IPC Toolkit bindings (ipctk) are not installed")
 
 
 def _pushing_blocks(gap=0.3, stretch=1.12):
@@ -127,3 +126,41 @@ def test_an_unconverged_contact_solve_is_never_used_silently():
     assert [s.converged for s in stats] == [False] and stats[0].residual > 1e-10
     good = ContactSolver(sim, W, faces, ContactConfig(dhat_mm=0.1, rtol=1e-6))
     assert all(s.converged for s in solve_sequence(good, A, None, sim.mesh.nodes)[1])
+
+
+def test_bone_target_gradient_through_contact_at_training_tolerances():
+    """d(w . x)/dp for the bone targets p through the contact-augmented equilibrium, with the adaptive barrier
+    stiffness (barrier_stiffness None) and the training tolerances of config.yaml (simulate rtol / adjoint_rtol
+    1e-5, contact rtol 1e-6): the nodes of block A's far face are attached and pushed towards block B. Measured:
+    0.03% from the finite differences of tight solves."""
+    import scipy.sparse as sp
+    from physface.layer import LayerStats, simulate_contact
+
+    mesh, emb = make_two_blocks(0.3)
+    n, labels = mesh.components()
+    x = mesh.nodes[:, 0]
+    held = np.flatnonzero(x <= x.min() + 1e-9)  # block A's far face: driven by the "bone"
+    far_b = np.flatnonzero(x >= x.max() - 1e-9)  # block B's far face: fixed
+    att = sp.csr_matrix((np.ones(len(held)), (np.arange(len(held)), held)), shape=(len(held), mesh.n_nodes))
+    sim = ShapeTargetingSim(mesh, SimConfig(rtol=1e-5, adjoint_rtol=1e-5), attachment=att, fixed_nodes=far_b)
+    W = emb["face"].matrix(mesh.hexes, mesh.n_nodes)
+    solver = ContactSolver(sim, W, emb.faces["face"], ContactConfig(dhat_mm=0.2, rtol=1e-6, max_iter=300))
+    tight = ContactSolver(sim, W, emb.faces["face"], ContactConfig(dhat_mm=0.2, rtol=1e-10, max_iter=300))
+    A = identity_actuation(1, mesh.n_hexes)
+    A[0, torch.as_tensor(labels == labels[emb["face"].hex[0]]), :, 0, 0] = 1.06
+    rng = np.random.default_rng(1)
+    # pushed into contact, a little off the symmetric push (there frictionless contact bifurcates: no derivative)
+    p0 = torch.as_tensor(mesh.nodes[held] + [0.45, 0.0, 0.0] + 0.02 * rng.normal(size=(len(held), 3)))[None]
+    dp = torch.as_tensor(rng.normal(size=p0.shape)) * torch.tensor([1.0, 0.2, 0.2])
+    w = torch.as_tensor(rng.normal(size=(1, mesh.n_nodes, 3)))
+    x0 = mesh.nodes[None]
+    p_ = p0.clone().requires_grad_(True)
+    stats = LayerStats()
+    (w * simulate_contact(solver, A, p_, x0, stats)).sum().backward()
+    assert stats.contact[0].n_collisions > 0 and stats.contact[0].converged
+    analytic = float((p_.grad * dp).sum())
+    # finite differences of tight solves (at rtol 1e-6 they are noisier than the gradient they check)
+    L = lambda p: float((w * simulate_contact(tight, A, p, x0)).sum())  # noqa: E731
+    eps = 1e-3
+    fd = (L(p0 + eps * dp) - L(p0 - eps * dp)) / (2 * eps)
+    assert abs(analytic - fd) < 2e-3 * abs(fd), (analytic, fd)
