@@ -118,10 +118,13 @@ def test_contact_fine_tuning_steps_through_the_contact_layer(identities, tmp_pat
     torch.save(base.model.state_dict(), tmp_path / "m.pt")
     (tmp_path / "m.json").write_text(__import__("json").dumps(base.meta()))
     with_lips = [dc_replace(d, lip_mask=np.ones(len(d.frames_face[0]), bool)) for d in identities]
-    cfg = _config(steps=2, contact={"dhat_mm": 0.1}, lr=1e-3, lr_final=1e-3)
+    # every step sees all 6 frames of both identities, so its loss is one function of the weights: a small first
+    # step along the gradient through the contact layer must lower it (a wrong gradient raises it)
+    cfg = _config(steps=2, contact={"dhat_mm": 0.1}, lr=1e-4, lr_final=1e-4, frames_per_identity=6)
     tr = run_training(with_lips, cfg, "cpu", tmp_path / "o.pt", tmp_path / "o.json", tmp_path / "log.json",
                       tmp_path / "ck.pt", init_model=tmp_path / "m.pt", init_meta=tmp_path / "m.json")  # fmt: skip
     assert all(np.isfinite(r["position"]) and r["pd_iterations"] > 0 for r in tr.history)
+    assert tr.history[1]["position"] < tr.history[0]["position"] - 1e-4, [r["position"] for r in tr.history]
     p = tr.ids[0]
     moved = np.abs(p.contact_cache - p.data.hexmesh.nodes).reshape(len(p.contact_cache), -1).max(1)
     assert (moved > 0).any() and not any(p.contact.has_intersections(x) for x in p.contact_cache)

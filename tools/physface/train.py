@@ -528,8 +528,9 @@ class Trainer:
         return lr
 
     def _sample(self, idx: np.ndarray, n: int) -> torch.Tensor:
-        """n frames drawn (with replacement) from the frame indices ``idx``."""
-        return torch.as_tensor(idx)[torch.randint(0, len(idx), (min(n, len(idx)),), generator=self.rng)]
+        """n distinct frames drawn from the frame indices ``idx`` (all of them when n >= len(idx)), in order."""
+        pick = torch.randperm(len(idx), generator=self.rng)[: min(n, len(idx))]
+        return torch.as_tensor(idx)[pick.sort().values]
 
     def _jaw_and_lipschitz(self, terms: dict) -> float:
         """The jaw term on frames of every identity and the Lipschitz term, back-propagated; their seconds."""
