@@ -240,16 +240,15 @@ def test_cli_writes_exactly_the_listed_files(tmp_path):
     assert abs(float(np.median(face["vertices"][meta["lip_mask"], 1])) - MOUTH_Y) < 8.0
 
 
-def test_a_cut_off_virtual_copy_is_merged_into_an_anchored_copy_of_its_cell():
-    """The default id5's truth lattice (h = 6.5 mm) holds a 1-hex virtual copy that the lip surface cuts off from
-    every neighbour and bone; left alone it made the quasi-static problem singular. Merged into the anchored copy
-    of the same cell, the lattice is one piece and the simulator builds."""
+def test_the_default_truth_lattice_is_one_anchored_piece():
+    """The default id5's truth lattice (h = 6.5 mm): the lip surface cut a virtual copy off from every neighbour
+    and bone there (the constructed case is in test_voxelize); whatever the count, the lattice must come out one
+    piece, every piece anchored, and the simulator builds."""
     from physface.sim import ShapeTargetingSim, SimConfig
     from physface.simulate import BoneAttachment
     from physface.synth.generate import SynthConfig, identity_physics
 
     phys = identity_physics(SynthConfig(), "id5")
-    assert phys.report.n_merged_pieces == 1
-    assert phys.hexmesh.components()[0] == 1
+    assert phys.hexmesh.components()[0] == 1 and phys.report.n_unanchored_pieces == 0
     bones = BoneAttachment.from_embedding(phys.hexmesh, phys.embedding)
     ShapeTargetingSim(phys.hexmesh, SimConfig(), attachment=bones.W)  # raises on an unanchored piece

@@ -318,3 +318,17 @@ def test_tissue_that_no_bone_holds_is_reported_and_refused_by_the_simulator(capl
         ShapeTargetingSim(mesh, attachment=BoneAttachment.from_embedding(mesh, emb).W)
     _, _, report = voxelize(a, bone, None, VoxelizeConfig(spacing_mm=2.0))
     assert (report.n_components, report.n_unanchored_pieces) == (1, 0)
+
+
+def test_a_virtual_copy_cut_off_in_its_cell_is_merged_into_the_anchored_copy():
+    """A 0.6 mm speck of tissue 0.4 mm outside a boxed face, inside one of the face's boundary cells: that cell
+    holds two pieces, the speck linked to no neighbour and no bone. It is merged into the cell's anchored copy
+    (one piece, nothing left unanchored) instead of floating free."""
+    face = box_surface((13.0, 8.0, 8.0))  # ends half way through the cells x in [12, 14]
+    speck = box_surface((0.6, 0.6, 0.6), corner=(13.4, 2.6, 2.6))  # in the cell [12, 14] x [2, 4] x [2, 4]
+    bone = box_surface((4.0, 4.0, 4.0), corner=(4.0, 2.0, 2.0))
+    hexmesh, emb, report = voxelize(concat_surfaces(face, speck), bone, None,
+                                    VoxelizeConfig(spacing_mm=2.0, subsamples=8))  # fmt: skip
+    assert report.n_merged_pieces == 1, report
+    assert report.n_components == 1 and report.n_unanchored_pieces == 0
+    check_embedding(hexmesh, emb["face"], concat_surfaces(face, speck)[0])
