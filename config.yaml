@@ -66,10 +66,10 @@ synth:
   identities:                     # names of the synthetic identities
     train: [id0, id1, id2, id3, id4, id5]
     heldout: [id6, id7]
-  n_train_frames: 300             # performance frames per identity for training
+  n_train_frames: 600             # performance frames per identity for training (12 sequences of 50 frames: 2 min)
   n_test_frames: 100              # held-out performance frames per identity
   sequence_frames: 50             # frames per performance sequence
-  fps: 30.0                       # frame rate of the performances [1/s]
+  fps: 5.0                        # frame rate of the performances [1/s]: a temporal subsample, so few frames show many expression combinations
   events_per_second: 5.0          # expression events (smooth bumps, peak 0.6-1) per second: several overlap
   event_seconds: 1.0              # mean duration of an event [s]
   noise_mm: 0.05                  # Gaussian capture noise per coordinate [mm]
@@ -126,7 +126,7 @@ train_actuation:
   val_every: 20                   # steps between validations
   patience: 3                     # early stop after this many validations without a 0.5% gain (best model kept)
   min_improvement: 0.005          # relative gain that counts as a new best
-  fit_steps: 400                  # physics-informed start: regression onto A* = S(F) (validation 0.2775 at 300, 0.2773 at 600)
+  fit_steps: 1000                 # physics-informed start: regression onto A* = S(F) (validation 0.2602 at 1000 vs 0.2676 at 400)
   fit_val_every: 0                # validations during the regression (0: at its end only)
   fit_lr: 3.0e-3                  # learning rate of the regression at its start (cosine decay)
   fit_loss: frobenius             # regression loss (force: one frame reproduced to 0.303 mm vs 0.309, 5x the cost)
@@ -148,7 +148,7 @@ train_actuation:
     grid_resolution: 0            # learned canonical feature grid (48: validation 0.818 vs 0.843 mm after 300 fit steps)
     grid_features: 8
     expression_heads: false       # K + 1 fields mixed by b (without the basis 0.771 vs 0.877 mm; with it 0.2788 vs 0.2773)
-    basis_mixing: false           # MLP mixing weights of the basis (validation 0.2861 vs 0.2788 mm, 600 fit steps, heads on)
+    basis_mixing: true            # MLP mixing weights of the basis (validation 0.2555 vs 0.2582 mm, 1000 fit steps, 600-frame captures)
   simulate:                       # simulator settings while training (SimConfig)
     rtol: 1.0e-5
     adjoint_rtol: 1.0e-5

@@ -195,10 +195,16 @@ def check_same_scale(path, points: np.ndarray, ref_path, ref: np.ndarray, what: 
     """InputError naming ``path`` when ``points`` (..., 3) and ``ref`` (..., 3) differ in spread (RMS distance from
     their centroid) by more than :data:`SCALE_MISMATCH`: millimetres and centimetres (or metres) mixed."""
     def spread(P):
-        P = np.asarray(P, np.float64).reshape(-1, 3)
-        return float(np.sqrt(((P - P.mean(0)) ** 2).sum(1).mean()))
+        P = np.asarray(P, np.float64)
+        if P.size == 0 or P.shape[-1] != 3:
+            return None
+        P = P.reshape(-1, 3)
+        P = P[np.isfinite(P).all(1)]  # NaN and shape errors are the stages' own checks
+        return float(np.sqrt(((P - P.mean(0)) ** 2).sum(1).mean())) if len(P) else None
 
     a, b = spread(points), spread(ref)
+    if a is None or b is None or b == 0:
+        return
     if not (b / SCALE_MISMATCH <= a <= b * SCALE_MISMATCH):
         raise InputError(path, f"{what} spans {a:.3g} (RMS from its centre) against {b:.3g} in {ref_path}: "
                                f"{a / b:.3g}x the size; every input is in millimetres (cm or m given?)")  # fmt: skip
