@@ -110,3 +110,13 @@ def test_a_hexmesh_whose_cells_contradict_its_nodes_is_refused(tmp_path):
     HexMesh(mesh.nodes, mesh.hexes, mesh.spacing, mesh.origin, ijk).to_npz(tmp_path / "bad.npz")
     with pytest.raises(InputError, match=r"bad.npz: 1 hexes disagree with their cell ijk \(hex 5: a corner 3 mm"):
         HexMesh.from_npz(tmp_path / "bad.npz")
+
+
+def test_counts_are_accepted_as_the_help_shows_them():
+    import click
+    from physface.cli.options import COUNT
+
+    assert COUNT.convert("2e6", None, None) == 2_000_000 and COUNT.convert("4000", None, None) == 4000
+    for bad in ("2.5", "0", "many"):
+        with pytest.raises(click.BadParameter):
+            COUNT.convert(bad, None, None)

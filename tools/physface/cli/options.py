@@ -39,6 +39,25 @@ class OutputPath(click.ParamType):
         return str(value)
 
 
+class Count(click.ParamType):
+    """A whole number written as digits or in scientific notation (``2e6``, as help texts show defaults)."""
+
+    name = "integer"
+
+    def convert(self, value, param, ctx):
+        if isinstance(value, int):
+            return value
+        try:
+            x = float(value)
+        except (TypeError, ValueError):
+            self.fail(f"{value!r} is not a number", param, ctx)
+        if not x.is_integer() or x < 1:
+            self.fail(f"{value!r} is not a whole number >= 1", param, ctx)
+        return int(x)
+
+
+COUNT = Count()
+
 INTERNAL_ERROR = 70
 """Exit code of an internal error (a bug: traceback printed); bad input exits 1, a bad command line 2."""
 

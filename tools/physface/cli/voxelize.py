@@ -8,7 +8,7 @@ from dataclasses import asdict
 
 import click
 
-from .options import IN_FILE, OUT_FILE, common_options, config_option
+from .options import COUNT, IN_FILE, OUT_FILE, common_options, config_option
 
 
 @click.command("voxelize")
@@ -28,7 +28,7 @@ from .options import IN_FILE, OUT_FILE, common_options, config_option
 @click.option("--out-report", type=OUT_FILE, default=None, help="Optional report.json.")
 @click.option("--units-scale", type=float, default=1.0, help="Multiply input coordinates (10 for cm -> mm).")
 @click.option("--subsamples", type=int, default=None, help="Samples per cell and axis [default: 4].")
-@click.option("--max-cells", type=int, default=None, help="Cell budget of the bounding-box lattice [default: 2e6].")
+@click.option("--max-cells", type=COUNT, default=None, help="Cell budget of the bounding-box lattice [default: 2e6].")
 @click.option("--shell-depth-mm", type=float, default=None, help="Limit tissue to this depth under the skin [mm].")
 @click.option("--config", "config_json", default=None, help="VoxelizeConfig fields as a JSON object.")
 @common_options
