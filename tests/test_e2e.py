@@ -83,6 +83,21 @@ def test_cross_identity_errors_for_every_multi_identity_model(run):
         assert 0 < float(r["error_mm"]) < 20 and r["frames"] == "10"
         base = r["own_style_error_mm"] if r["task"] == "transfer" else r["rig_error_mm"]
         assert 0 < float(base) < 20
+    # the baselines recomputed here from the stage files: the linear rig of id0 driven by id1's projected test
+    # weights, and id0's own capture, each against the generator's truth
+    V0 = np.load(run / "results/id0/capture/face.npz")["vertices"]
+    E = np.load(run / "results/id0/capture/expressions.npz")["face"]
+    b = np.load(run / "results/id1/project_blendshapes/weights.npz")["test_weights"][:10]
+    rig = V0[None] + np.einsum("tk,kvc->tvc", b, E - V0[None])
+    gt = np.load(run / "results/id0/truth/retarget.npz")["face"][0]
+    transfer_gt = np.load(run / "results/id0/truth/transfer.npz")["face"][0]
+    own = np.load(run / "results/id0/capture/test.npz")["face"][:10]
+    for r in rows:
+        if r["task"] == "retarget":
+            assert float(r["rig_error_mm"]) == pytest.approx(np.linalg.norm(rig - gt, axis=-1).mean(), abs=1e-5)
+        else:
+            assert float(r["style_gap_mm"]) == pytest.approx(np.linalg.norm(own - transfer_gt, axis=-1).mean(),
+                                                             abs=1e-5)  # fmt: skip
     assert "| CSWL | transfer | 1 |" in (run / "results/all/evaluate/table1/table1.md").read_text()
 
 
