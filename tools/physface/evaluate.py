@@ -23,10 +23,10 @@ log = logging.getLogger("physface.evaluate")
 def load_model(model_path, meta_path, identities: list[IdentityData], device="cpu") -> Trainer:
     """A trained model, wrapped in a Trainer over ``identities`` (the training identities, in training order)."""
 
-    from .io import InputError, load_json
-    from .train import _model_config
+    from .io import InputError
+    from .train import _model_config, load_model_meta
 
-    meta = load_json(meta_path, ("config", "network", "identities"), what="model sidecar (model.json)")
+    meta = load_model_meta(meta_path)
     names = [d.name for d in identities]
     if names != meta["identities"]:
         raise InputError(meta_path, f"model trained on {meta['identities']}, evaluation given {names}")
@@ -169,9 +169,9 @@ def evaluate_model(name: str, model_path, meta_path, identities: dict, device="c
     codes (n*S, M) and labels (n*S,) (multi-identity models; else None), cross (list of cross-identity rows)}.
     """
 
-    from .io import load_json
+    from .train import load_model_meta
 
-    meta = load_json(meta_path, ("config", "network", "identities"), what="model sidecar (model.json)")
+    meta = load_model_meta(meta_path)
     trained_on = meta["identities"]
     missing = [n for n in trained_on if n not in identities]
     if missing:

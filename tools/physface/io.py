@@ -81,13 +81,18 @@ def _file_mode() -> int:
     return 0o666 & ~mask
 
 
+def existing_ancestor(path: Path) -> Path:
+    """``path`` itself if it exists, else the nearest existing folder (or file) above it."""
+    path = Path(path)
+    while not path.exists() and path != path.parent:
+        path = path.parent
+    return path
+
+
 def _make_folder(folder: Path, target: Path) -> list[Path]:
     """Make ``folder`` (and its parents); the folders made, outermost first. InputError naming ``target``."""
-    missing = []
-    f = folder
-    while not f.exists() and f != f.parent:
-        missing.append(f)
-        f = f.parent
+    top = existing_ancestor(folder)
+    missing = [f for f in (folder, *folder.parents) if top in f.parents]  # the folders below top, innermost first
     try:
         folder.mkdir(parents=True, exist_ok=True)
     except OSError as exc:

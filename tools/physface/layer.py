@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from .sim import ShapeTargetingSim, SolveInfo
+from .sim import ConvergenceError, ShapeTargetingSim, SolveInfo
 
 
 @dataclass
@@ -88,8 +88,6 @@ class _ContactFunction(torch.autograd.Function):
             st.state = None
             stats.contact.append(st)
             if not st.converged:  # no gradient through a non-equilibrium
-                from .sim import ConvergenceError
-
                 raise ConvergenceError("contact solve", [t], [st.residual])
         stats.seconds_forward += time.perf_counter() - t0
         ctx.solver, ctx.states, ctx.stats = solver, states, stats
@@ -105,8 +103,6 @@ class _ContactFunction(torch.autograd.Function):
             lam, info = solver.adjoint(state, gx[t].detach().cpu().numpy(), rtol=sim.config.adjoint_rtol)
             infos.append(info)
             if not info["converged"]:  # negative curvature or the iteration cap: a partial adjoint is no gradient
-                from .sim import ConvergenceError
-
                 raise ConvergenceError("contact adjoint", [t], [info["residual"]])
             lam_t = torch.as_tensor(lam, dtype=sim.dtype, device=sim.device)[None]
             gA, gp = sim.parameter_gradients(state[0], lam_t, p_given=ctx.has_p)

@@ -36,7 +36,7 @@ import torch
 from torch import nn
 
 from .config import build_config
-from .io import InputError, check_surface
+from .io import InputError, check_surface, load_json
 
 log = logging.getLogger("physface.mapping")
 
@@ -411,14 +411,10 @@ def load_mapping(model_path, meta_path, device="cpu") -> MappingMLP:
     from pathlib import Path
 
     meta_path, model_path = Path(meta_path), Path(model_path)
-    for p in (model_path, meta_path):
-        if not p.is_file():
-            raise InputError(p, "file not found")
-    try:
-        meta = json.loads(meta_path.read_text())
-        arch, norm = meta["architecture"], meta["normalization"]
-    except (json.JSONDecodeError, KeyError, TypeError) as exc:
-        raise InputError(meta_path, f"not a mapping sidecar ({exc})") from exc
+    if not model_path.is_file():
+        raise InputError(model_path, "file not found")
+    meta = load_json(meta_path, ("architecture", "normalization"), what="mapping sidecar")
+    arch, norm = meta["architecture"], meta["normalization"]
     phi = MappingMLP(norm["center_mm"], norm["scale_mm"], **arch)
     try:
         state = torch.load(model_path, map_location="cpu", weights_only=True)

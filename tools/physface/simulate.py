@@ -20,9 +20,10 @@ from .io import InputError, load_npz, save_npz
 from .lattice import HexMesh
 from .sim import ShapeTargetingSim, SimConfig
 
+log = logging.getLogger("physface.simulate")
+
 STRETCH_WARN = 10.0
 """Actuation eigenvalues beyond 1/10..10 (a tenfold stretch or squeeze of the rest shape) are warned about."""
-log = logging.getLogger("physface.simulate")
 
 
 @dataclass

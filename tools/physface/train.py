@@ -275,7 +275,7 @@ class _Prepared:
                 raise InputError(None, f"identity {data.name}: fit_steps > 0 needs its fitted lattices (fit-lattice)")
             if data.lattice_fit.shape != (T, mesh.n_nodes, 3):
                 raise InputError(None, f"identity {data.name}: lattice fit must be ({T},{mesh.n_nodes},3), "
-                                 f"got {data.lattice_fit.shape}")  # fmt: skip
+                                       f"got {data.lattice_fit.shape}")  # fmt: skip
             self.fit_target, clamped = actuation_targets(mesh, data.lattice_fit[self.train_idx], self.R, cfg)
             self.cache[self.train_idx] = torch.as_tensor(data.lattice_fit[self.train_idx], device=device)
             log.info("identity %s: inverted actuations of %d training frames (%d Gauss points clamped)", data.name,
@@ -285,7 +285,7 @@ class _Prepared:
         if cfg.expression_basis:
             if data.expressions is None:
                 raise InputError(None, f"identity {data.name}: expression_basis needs its static expressions "
-                                 "(expressions.npz)")  # fmt: skip
+                                       "(expressions.npz)")  # fmt: skip
             self.jaw_basis = torch.as_tensor(jaw_twists(data), dtype=torch.float32, device=device)
             if self.sim is not None:
                 self.basis = expression_basis(data, self.bones, self.R, cfg)
@@ -688,9 +688,9 @@ class Trainer:
         training styles' bases (styled_basis), ``bases_path`` (default: bases.npz beside the model, when there)."""
         from pathlib import Path
 
-        from .io import InputError, load_json
+        from .io import InputError
 
-        meta = load_json(meta_path, ("config", "network", "identities"), what="model sidecar (model.json)")
+        meta = load_model_meta(meta_path)
         cfg = _model_config(meta, meta_path).for_evaluation()
         self = cls.__new__(cls)
         self.cfg, self.device = cfg, torch.device(device)
@@ -891,6 +891,13 @@ def load_bases(path, names: list[str], n_expressions: int) -> dict:
     return out
 
 
+def load_model_meta(path) -> dict:
+    """A trained model's sidecar (model.json), checked for the keys every consumer reads."""
+    from .io import load_json
+
+    return load_json(path, ("config", "network", "identities"), what="model sidecar (model.json)")
+
+
 def _model_config(meta: dict, meta_path) -> TrainConfig:
     """The TrainConfig of a model sidecar; InputError naming the file when its settings are not this version's."""
     from .io import InputError
@@ -1005,14 +1012,14 @@ def run_training(data: list[IdentityData], cfg: TrainConfig, device, out_model, 
 
     from tqdm.auto import tqdm
 
-    from .io import InputError, atomic_path, load_json, outputs_together
+    from .io import InputError, atomic_path, outputs_together
 
     if init_model is not None and cfg.fit_steps and cfg.switches["physics"]:
-        raise InputError(None, f"fit_steps = {cfg.fit_steps}: a training from a trained model (--init-model) starts "
-                         "end to end; set fit_steps to 0")  # fmt: skip
+        raise InputError(None, f"fit_steps = {cfg.fit_steps}: a training from a trained model (--init-model) "
+                               "starts end to end; set fit_steps to 0")  # fmt: skip
     trainer = Trainer(data, cfg, device=device)
     if init_model is not None:
-        meta = load_json(init_meta, ("config", "network", "identities"), what="model sidecar (model.json)")
+        meta = load_model_meta(init_meta)
         names = [d.name for d in data]
         if meta.get("identities") != names:
             raise InputError(init_meta, f"model trained on {meta.get('identities')}, given {names}")

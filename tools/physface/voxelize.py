@@ -107,10 +107,11 @@ class VoxelizeReport:
     surfaces: dict[str, dict] = field(default_factory=dict)
     """per surface: n_vertices, n_attached, n_clamped, max_clamp_mm"""
     n_merged_pieces: int = 0
+    """virtual copies cut off from every bone, merged back into an anchored copy of their cell"""
     n_unanchored_pieces: int = 0
     """pieces of tissue that touch no bone (left for fixed nodes to hold; a simulation with bones alone refuses)"""
     n_unanchored_hexes: int = 0
-    """virtual copies cut off from every bone, merged back into an anchored copy of their cell"""
+    """hexes in those pieces"""
 
     def to_dict(self) -> dict:
         return asdict(self)

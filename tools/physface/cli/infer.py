@@ -83,9 +83,9 @@ def command(model, model_meta, model_bases, identity, hexmesh, embedding, meta, 
     and a style other than the identity's own brings that style's basis from the model's bases.npz.
     """
     from ..infer import InferConfig, animate, load_target, load_weights, parse_style, region_mask
-    from ..io import InputError, load_json, load_npz
+    from ..io import InputError, load_npz
     from ..sim import ConvergenceError
-    from ..train import Trainer
+    from ..train import Trainer, load_model_meta
 
     try:
         values = config_option(config_json)
@@ -97,7 +97,7 @@ def command(model, model_meta, model_bases, identity, hexmesh, embedding, meta, 
         blend = parse_style(style)
     except (ValueError, TypeError) as exc:
         raise click.BadParameter(str(exc), param_hint="--config/--style") from exc
-    model_json = load_json(model_meta, ("config", "network", "identities"), what="model sidecar (model.json)")
+    model_json = load_model_meta(model_meta)
     K = model_json["network"]["n_expressions"]
     if model_json["config"].get("expression_basis") and expressions is None:
         raise click.BadParameter(f"{model_meta} was trained with expression_basis: give the identity's "

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import click
 
-from ..io import InputError, outputs_together
+from ..io import InputError, existing_ancestor, outputs_together
 
 log = logging.getLogger("physface")
 
@@ -29,9 +29,7 @@ class OutputPath(click.ParamType):
         if path.exists() and path.is_dir() != self.folder:
             kinds = ("a file", "a folder") if self.folder else ("a folder", "a file")
             self.fail(f"{value} is {kinds[0]}, expected {kinds[1]}", param, ctx)
-        parent = path if self.folder else path.parent
-        while not parent.exists() and parent != parent.parent:
-            parent = parent.parent
+        parent = existing_ancestor(path if self.folder else path.parent)
         if not parent.is_dir():
             self.fail(f"cannot create {value}: {parent} is a file", param, ctx)
         if not os.access(parent, os.W_OK | os.X_OK):
