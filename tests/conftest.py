@@ -15,11 +15,14 @@ import torch  # noqa: E402
 torch.set_num_threads(1)
 
 
-def box_surface(extents, corner=(0.0, 0.0, 0.0)) -> tuple[np.ndarray, np.ndarray]:
-    """A closed, outward-oriented box surface [mm], minimum corner at ``corner``: (V (8,3), F (12,3))."""
+def box_surface(extents, corner=(0.0, 0.0, 0.0), subdivide: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """A closed, outward-oriented box surface [mm], minimum corner at ``corner``: (V (8,3), F (12,3)), each
+    triangle split into four ``subdivide`` times."""
     import trimesh
 
     m = trimesh.creation.box(extents=extents)
+    for _ in range(subdivide):
+        m = m.subdivide()
     V = np.asarray(m.vertices, np.float64) + np.asarray(extents, np.float64) / 2 + np.asarray(corner, np.float64)
     return V, np.asarray(m.faces, np.int64)
 
@@ -32,16 +35,16 @@ def concat_surfaces(*meshes) -> tuple[np.ndarray, np.ndarray]:
     return V, F
 
 
-def make_two_blocks(gap_mm: float, spacing_mm: float = 2.0):
+def make_two_blocks(gap_mm: float, spacing_mm: float = 2.0, subdivide: int = 0):
     """Two 5 x 4 x 4 mm blocks side by side along x, ``gap_mm`` apart (0: touching), as one face surface.
 
     The gap is far thinner than a cell, so cells straddling it are duplicated (virtual copies) and the lattice
-    falls into two pieces. Returns (hexmesh, embedding); embedding["face"] holds vertices 0..7 of block A
-    (x in [0, 5]) and 8..15 of block B (x in [5 + gap, 10 + gap]).
+    falls into two pieces. Returns (hexmesh, embedding); embedding["face"] holds the vertices of block A
+    (x in [0, 5]; 0..7 without subdivision) and then those of block B (x in [5 + gap, 10 + gap]; 8..15).
     """
     from physface.voxelize import VoxelizeConfig, voxelize
 
-    a = box_surface((5.0, 4.0, 4.0))
-    b = box_surface((5.0, 4.0, 4.0), corner=(5.0 + gap_mm, 0.0, 0.0))
+    a = box_surface((5.0, 4.0, 4.0), subdivide=subdivide)
+    b = box_surface((5.0, 4.0, 4.0), corner=(5.0 + gap_mm, 0.0, 0.0), subdivide=subdivide)
     hexmesh, embedding, _ = voxelize(concat_surfaces(a, b), None, None, VoxelizeConfig(spacing_mm=spacing_mm))
     return hexmesh, embedding

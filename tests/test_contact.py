@@ -164,3 +164,41 @@ def test_bone_target_gradient_through_contact_at_training_tolerances():
     eps = 1e-3
     fd = (L(p0 + eps * dp) - L(p0 - eps * dp)) / (2 * eps)
     assert abs(analytic - fd) < 2e-3 * abs(fd), (analytic, fd)
+
+
+def test_the_contact_band_keeps_a_pressed_lip_off_the_skin_outside_the_mask():
+    """Block A is the lip (the lip mask), block B the skin around it; A's far face is attached to a "jaw" that
+    presses it 0.6 mm towards B across the 0.3 mm gap. With the proxy on the mask alone (band 0) the barrier
+    never sees B: the whole surface intersects, between the lip and the skin. With the mask grown by a band
+    (and with the whole face) no iterate intersects and the gap stays open."""
+    import scipy.sparse as sp
+    from physface.contact import surface_intersections
+
+    mesh, emb = make_two_blocks(0.3, subdivide=2)
+    x = mesh.nodes[:, 0]
+    held = np.flatnonzero(x <= x.min() + 1e-9)
+    far_b = np.flatnonzero(x >= x.max() - 1e-9)
+    att = sp.csr_matrix((np.ones(len(held)), (np.arange(len(held)), held)), shape=(len(held), mesh.n_nodes))
+    sim = ShapeTargetingSim(mesh, SimConfig(rtol=1e-8), attachment=att, fixed_nodes=far_b)
+    W = emb["face"].matrix(mesh.hexes, mesh.n_nodes)
+    faces = emb.faces["face"]
+    rest = W @ mesh.nodes
+    lip = rest[:, 0] < 5.15  # block A's vertices
+    assert 0 < lip.sum() < len(lip)
+    A = identity_actuation(1, mesh.n_hexes)
+    jaw = torch.as_tensor(mesh.nodes[held] + [0.6, 0.0, 0.0])[None]
+    results = {}
+    for band in (0.0, 2.0, None):
+        solver = ContactSolver.for_lips(sim, W, faces, lip, ContactConfig(dhat_mm=0.1, rtol=1e-6, band_mm=band))
+        xs, st = solver.solve(A, jaw, mesh.nodes)
+        assert st.converged
+        hits = surface_intersections((W @ xs)[None], faces, lip)
+        results[band] = (hits, W @ xs, st)
+    hits, face, st = results[0.0]
+    assert hits["intersecting"][0] and hits["lips_skin"][0] and not (hits["lips"][0] or hits["skin"][0])
+    assert st.n_collisions == 0
+    for band in (2.0, None):
+        hits, face, st = results[band]
+        assert not hits["intersecting"][0] and st.n_collisions > 0
+        gap = face[~lip, 0].min() - face[lip, 0].max()
+        assert 0 < gap < 0.1, (band, gap)

@@ -118,6 +118,18 @@ def test_inference_examples_are_intersection_free_with_ipc_and_show_each_effect(
         o = s["osteotomy"]["effect"]
         assert o["bone_shift_mm"] > 0 and o["chin_shift_mm"] > 0
     assert "| id0 | reconstruct | 10 |" in (run / "results/all/infer/summary.md").read_text()
+    # every IPC output, checked here on the whole face surface with ipctk alone (not the project's count)
+    import ipctk
+
+    for path in sorted(run.glob("results/*/infer/*/anim.npz")):
+        a = np.load(path)
+        mesh = ipctk.CollisionMesh(np.asfortranarray(a["neutral"]), np.asfortranarray(ipctk.edges(a["faces"])),
+                                   np.asfortranarray(a["faces"]))  # fmt: skip
+        hit = [bool(ipctk.has_intersections(mesh, np.asfortranarray(f))) for f in a["face"]]
+        assert not any(hit) and not a["intersecting"].any(), (path, sum(hit))
+        noipc = np.load(path.with_name("anim_noipc.npz"))
+        again = [bool(ipctk.has_intersections(mesh, np.asfortranarray(f))) for f in noipc["face"]]
+        assert again == noipc["intersecting"].tolist(), path
     anim = np.load(run / "results/id0/infer/reconstruct/anim.npz")
     assert anim["face"].shape[0] == 10 and (run / "results/id0/infer/reconstruct/anim.exr").is_file()
 

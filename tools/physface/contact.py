@@ -50,12 +50,17 @@ class ContactConfig:
     """Friction coefficient mu at the contacts (0: frictionless); lagged from the previous frame."""
     friction_eps_mm: float = 1e-3
     """Smoothed static friction: sliding below this displacement per frame [mm] counts as sticking."""
+    band_mm: float | None = 10.0
+    """Collision proxy of the lips: the lip mask grown by this distance on the rest face [mm] (Euclidean), so the
+    skin just outside the mask that the lips can reach is in the barrier too; None: the whole face surface."""
 
     @classmethod
     def from_dict(cls, d: dict | None) -> ContactConfig:
         cfg = build_config(cls, d, "contact")
         if not cfg.dhat_mm > 0 or not cfg.max_step_mm > 0 or cfg.max_iter < 1:
             raise ValueError("dhat_mm and max_step_mm must be positive and max_iter >= 1")
+        if cfg.band_mm is not None and not cfg.band_mm >= 0:
+            raise ValueError("band_mm must be >= 0 (or null: the whole face)")
         return cfg
 
 
@@ -85,10 +90,66 @@ def lip_submesh(faces: np.ndarray, lip_mask: np.ndarray) -> tuple[np.ndarray, np
     return remap[tri].astype(np.int32), used
 
 
-def lip_proxy(W_face: sp.spmatrix, faces: np.ndarray, lip_mask: np.ndarray):
-    """Collision proxy of the lips: the rows of the face embedding of the lip submesh, its triangles, vertices."""
+def contact_region(face: np.ndarray, lip_mask: np.ndarray, band_mm: float | None) -> np.ndarray:
+    """(V,) bool: the face vertices within ``band_mm`` (Euclidean) of the lip mask on the face ``face`` (V,3);
+    every vertex when ``band_mm`` is None."""
+    from scipy.spatial import cKDTree
+
+    if band_mm is None:
+        return np.ones(len(lip_mask), bool)
+    lip_mask = np.asarray(lip_mask, bool)
+    if not lip_mask.any():
+        raise InputError(None, "the lip mask is empty")
+    d, _ = cKDTree(face[lip_mask]).query(face, distance_upper_bound=band_mm + 1e-9)
+    return d <= band_mm + 1e-9
+
+
+def lip_proxy(W_face: sp.spmatrix, faces: np.ndarray, lip_mask: np.ndarray, band_mm: float | None = 0.0,
+              rest: np.ndarray | None = None):  # fmt: skip
+    """Collision proxy of the lips: the rows of the face embedding of the submesh of the lip mask grown by
+    ``band_mm`` on the rest face ``rest`` (V,3) (needed unless the band is 0), its triangles and vertices."""
+    if band_mm != 0.0:
+        if rest is None:
+            raise ValueError("a contact band needs the rest face")
+        lip_mask = contact_region(rest, lip_mask, band_mm)
     tri, used = lip_submesh(faces, lip_mask)
     return sp.csr_matrix(W_face)[used], tri, used
+
+
+def surface_intersections(faces_seq: np.ndarray, tri: np.ndarray, lip_mask: np.ndarray | None = None) -> dict:
+    """Self-intersection of the whole surface per frame (ipctk's edge-triangle test): faces_seq (T,V,3),
+    triangles tri (F,3). Returns {"intersecting": (T,) bool} and, with ``lip_mask`` (V,) bool, which regions
+    touch in those frames: "lips" (the lip triangles among themselves), "skin" (the other triangles among
+    themselves) and "lips_skin" (neither part alone intersects: the lips against the skin around them)."""
+    import ipctk
+
+    faces_seq = np.asarray(faces_seq, np.float64)
+    T = len(faces_seq)
+
+    def checker(sub_tri):
+        sub_tri = np.asarray(sub_tri)
+        if len(sub_tri) == 0:
+            return lambda f: False
+        used = np.unique(sub_tri)
+        remap = np.full(faces_seq.shape[1], -1)
+        remap[used] = np.arange(len(used))
+        t = remap[sub_tri].astype(np.int32)
+        mesh = ipctk.CollisionMesh(np.asfortranarray(faces_seq[0][used]), np.asfortranarray(ipctk.edges(t)),
+                                   np.asfortranarray(t))  # fmt: skip
+        return lambda f: bool(ipctk.has_intersections(mesh, np.asfortranarray(f[used])))
+
+    whole = checker(tri)
+    out = {"intersecting": np.array([whole(f) for f in faces_seq], bool)}
+    if lip_mask is None:
+        return out
+    in_lips = np.asarray(lip_mask, bool)[tri].all(axis=1)
+    lips, skin = checker(tri[in_lips]), checker(tri[~in_lips])
+    for k in ("lips", "skin", "lips_skin"):
+        out[k] = np.zeros(T, bool)
+    for t in np.flatnonzero(out["intersecting"]):
+        out["lips"][t], out["skin"][t] = lips(faces_seq[t]), skin(faces_seq[t])
+        out["lips_skin"][t] = not (out["lips"][t] or out["skin"][t])
+    return out
 
 
 class ContactSolver:
@@ -102,11 +163,13 @@ class ContactSolver:
     @classmethod
     def for_lips(cls, sim: ShapeTargetingSim, W_face: sp.spmatrix, faces: np.ndarray, lip_mask: np.ndarray,
                  config: ContactConfig | dict | None = None) -> ContactSolver:  # fmt: skip
-        """The solver of the lips: the collision proxy is the lip submesh of the embedded face (``W_face`` (V,N)
-        its embedding, ``faces`` its triangles, ``lip_mask`` (V,) bool); ``config`` a ContactConfig or its
-        fields. Inference, training and simulate set up contact this one way."""
-        Wc, tri, _ = lip_proxy(W_face, faces, lip_mask)
+        """The solver of the lips: the collision proxy is the embedded face's submesh of the lip mask grown by
+        ``config.band_mm`` on the rest face (``W_face`` (V,N) the face embedding, ``faces`` its triangles,
+        ``lip_mask`` (V,) bool); ``config`` a ContactConfig or its fields. Inference, training and simulate set
+        up contact this one way."""
         cfg = config if isinstance(config, ContactConfig) else ContactConfig.from_dict(config)
+        W_face = sp.csr_matrix(W_face)
+        Wc, tri, _ = lip_proxy(W_face, faces, lip_mask, cfg.band_mm, W_face @ sim.mesh.nodes)
         return cls(sim, Wc, tri, cfg)
 
     def __init__(self, sim: ShapeTargetingSim, proxy_weights: sp.spmatrix, proxy_faces: np.ndarray,
@@ -180,9 +243,9 @@ class ContactSolver:
         Ac, p = sim._prepare(A, bone_targets)
         x = np.array(x0, dtype=np.float64)
         if self.has_intersections(x):
-            raise InputError(None, "the contact surface (the lip region) intersects itself where the contact solve "
-                                   "starts; IPC needs a collision-free start (check the lip mask on the rest face, "
-                                   "or run without IPC)")  # fmt: skip
+            raise InputError(None, "the contact surface (the lip region and its band) intersects itself where the "
+                                   "contact solve starts; IPC needs a collision-free start (check the lip mask and "
+                                   "contact.band_mm on the rest face, or run without IPC)")  # fmt: skip
         rest = sim.rest[None]
         ref = float(sim.local_step(rest, Ac, p)[4].norm().clamp_min(sim.gradient_floor))
 

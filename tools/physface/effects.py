@@ -1,6 +1,7 @@
 """Numbers that show the inference effects are physical (paper 5.2-5.4; method.md section 3).
 
-- IPC: frames whose lips intersect with and without contact, time per frame, the vertex-error change.
+- IPC: frames whose face surface intersects with and without contact (and which regions touch), time per frame,
+  the vertex-error change.
 - Friction: how far the upper lip slides tangentially over the lower lip while they touch, with vs. without
   friction.
 - Paralysis: the paralysed region's displacement from neutral against the same region unparalysed, and the
@@ -134,7 +135,7 @@ def summarize_identity(infer_dir, lip_mask: np.ndarray, mandible: tuple[np.ndarr
     paralysis, osteotomy of ``infer_dir``; absent ones are skipped)."""
     from pathlib import Path
 
-    from .infer import count_intersecting_frames
+    from .contact import surface_intersections
 
     infer_dir = Path(infer_dir)
     runs = {t: _load_run(infer_dir / t) for t in TASKS if (infer_dir / t / "report.json").is_file()}
@@ -148,7 +149,9 @@ def summarize_identity(infer_dir, lip_mask: np.ndarray, mandible: tuple[np.ndarr
     faces = ref["faces"]
     T = len(ref["face"])
     if test_face is not None:
-        out["capture_intersecting_frames"] = int(count_intersecting_frames(test_face[:T], faces, lip_mask).sum())
+        hits = surface_intersections(test_face[:T], faces, lip_mask)
+        out["capture_intersecting_frames"] = int(hits["intersecting"].sum())
+        out["capture_intersecting_regions"] = {k: int(v.sum()) for k, v in hits.items() if k != "intersecting"}
     if "ipc" in rep and "error_mm" in rep.get("noipc", {}):
         out["reconstruct"]["error_change_mm"] = rep["ipc"]["error_mm"] - rep["noipc"]["error_mm"]
         if "finetuned" in runs and "error_mm" in runs["finetuned"][0].get("ipc", {}):
@@ -196,9 +199,14 @@ def summary_markdown(summary: dict) -> str:
             d = d[k]
         return fmt.format(d) if isinstance(d, float) else str(d)
 
-    out = ["| Identity | Task | Frames | Intersecting frames (capture / no IPC / IPC) | s per frame (no IPC / IPC) "
-           "| Error mm (no IPC / IPC) | Min distance mm | Unconverged IPC frames |",
-           "|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    def touching(r):  # frames per touching region, without IPC; with IPC
+        return "; ".join(" / ".join(get(r, run, "intersecting_regions", k) for k in ("lips", "skin", "lips_skin"))
+                         for run in ("noipc", "ipc"))  # fmt: skip
+
+    out = ["| Identity | Task | Frames | Intersecting frames, whole face (capture / no IPC / IPC) | Touching, no IPC; "
+           "IPC (lips / skin / lips-skin) | s per frame (no IPC / IPC) | Error mm (no IPC / IPC) | Min distance mm "
+           "| Unconverged IPC frames |",
+           "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
     for name, s in summary.items():
         for task in TASKS:
             if task not in s:
@@ -207,6 +215,7 @@ def summary_markdown(summary: dict) -> str:
             cap = get(s, "capture_intersecting_frames") if task == "reconstruct" else "-"
             out.append(f"| {name} | {task} | {get(r, 'noipc', 'frames')} | {cap} / "
                        f"{get(r, 'noipc', 'intersecting_frames')} / {get(r, 'ipc', 'intersecting_frames')} | "
+                       f"{touching(r)} | "
                        f"{get(r, 'noipc', 'seconds_per_frame')} / {get(r, 'ipc', 'seconds_per_frame')} | "
                        f"{get(r, 'noipc', 'error_mm')} / {get(r, 'ipc', 'error_mm')} | "
                        f"{get(r, 'ipc', 'min_distance_mm', fmt='{:.4f}')} | "

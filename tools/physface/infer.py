@@ -3,9 +3,11 @@
 The trained constraint generator gives per frame the actuations and the jaw; the simulator gives the
 equilibrium without contact (warm-started frame to frame) and, with ``ipc``, the contact-aware equilibrium of
 :class:`physface.contact.ContactSolver` on the lip region, each frame started from the previous frame's
-collision-free result (the first from the rest shape). Effects: style blends (style interpolation), driving
-blendweights of any identity (retargeting), lip friction, paralysis (actuation blended to identity in a region)
-and osteotomy (the mandible reshaped, the tissue re-voxelized, the same actuation sequence replayed).
+collision-free result (the first from the rest shape). Intersections are counted on the whole face surface
+(:func:`physface.contact.surface_intersections`), not only where the barrier acts. Effects: style blends
+(style interpolation), driving blendweights of any identity (retargeting), lip friction, paralysis (actuation
+blended to identity in a region) and osteotomy (the mandible reshaped, the tissue re-voxelized, the same actuation
+sequence replayed).
 """
 
 from __future__ import annotations
@@ -20,7 +22,7 @@ from scipy.spatial import cKDTree
 from tqdm.auto import tqdm
 
 from .config import build_config
-from .contact import ContactConfig, ContactSolver, lip_submesh
+from .contact import ContactConfig, ContactSolver
 from .io import InputError
 from .sim import ConvergenceError
 from .train import Trainer
@@ -169,16 +171,6 @@ def animate(trainer: Trainer, weights: np.ndarray, style: torch.Tensor, cfg: Inf
                                           ("iterations", "residual", "min_distance_mm", "n_collisions", "seconds",
                                            "converged")}, jaw=jaws)  # fmt: skip
     return out
-
-
-def count_intersecting_frames(faces_seq: np.ndarray, tri: np.ndarray, lip_mask: np.ndarray) -> np.ndarray:
-    """(T,) bool: the lip region of each output surface self-intersects (ipctk's triangle-triangle test)."""
-    import ipctk
-
-    sub, used = lip_submesh(tri, lip_mask)
-    mesh = ipctk.CollisionMesh(np.asfortranarray(faces_seq[0][used]), np.asfortranarray(ipctk.edges(sub)),
-                               np.asfortranarray(sub))  # fmt: skip
-    return np.array([ipctk.has_intersections(mesh, np.asfortranarray(f[used])) for f in faces_seq])
 
 
 def jaw_closing(jaw_frame: np.ndarray, degrees: float) -> np.ndarray:

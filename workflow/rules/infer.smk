@@ -22,6 +22,7 @@ rule infer:
         "benchmarks/infer/{identity}/{task}.tsv"
     conda:
         "../envs/physface.yaml"
+    threads: 1
     resources:
         mem_mb=4000,
         runtime=60,
@@ -32,7 +33,7 @@ rule infer:
         seed=config["seed"],
     shell:
         "physface infer {params.args} --config '{params.config}' --seed {params.seed}"
-        " --out-dir {params.out_dir} --no-progress 2> {log}"
+        " --threads {threads} --out-dir {params.out_dir} --no-progress 2> {log}"
 
 
 rule infer_summary:

@@ -58,15 +58,16 @@ log = logging.getLogger("physface.infer")
 @click.option("--config", "config_json", default=None, help="infer settings (InferConfig fields) as JSON.")
 @click.option("--fps", type=float, default=30.0, show_default=True, help="Frame rate written to the exports.")
 @click.option("--out-dir", required=True, type=OUT_DIR, help="Output folder.")
+@click.option("--threads", type=click.IntRange(min=1), default=1, show_default=True, help="Torch CPU threads.")
 @common_options
 def command(model, model_meta, model_bases, identity, hexmesh, embedding, meta, mapping, mapping_meta, expressions,
             style, weights, weights_key, frames, reference, ipc, friction, paralysis, osteotomy_scale, jaw_close_deg,
-            allow_unconverged, config_json, fps, out_dir, device, seed, progress):  # fmt: skip
+            allow_unconverged, config_json, fps, out_dir, threads, device, seed, progress):  # fmt: skip
     """Animate an identity with a trained model: its geometry, a (blended) style, any blendweight sequence.
 
     Writes anim.npz (with --ipc the contact-aware result; anim_noipc.npz beside it), an OBJ sequence,
     an OpenEXR vertex-animation texture anim.exr (+ .json), strip.png and report.json (per-frame solver stats,
-    frames whose lips intersect with and without contact).
+    frames whose face surface intersects with and without contact, and where).
 
     Example:
 
@@ -82,11 +83,14 @@ def command(model, model_meta, model_bases, identity, hexmesh, embedding, meta, 
     With a model trained with expression_basis, --expressions is required (the identity's own actuation basis)
     and a style other than the identity's own brings that style's basis from the model's bases.npz.
     """
+    import torch
+
     from ..infer import InferConfig, animate, load_target, load_weights, parse_style, region_mask
     from ..io import InputError, load_npz
     from ..sim import ConvergenceError
     from ..train import Trainer, load_model_meta
 
+    torch.set_num_threads(threads)
     try:
         values = config_option(config_json)
         if friction is not None:
@@ -166,8 +170,8 @@ def command(model, model_meta, model_bases, identity, hexmesh, embedding, meta, 
 
 
 def write_outputs(out_dir: Path, anims: dict, inf, lip_mask, fps: float, reference=None, run=None) -> None:
+    from ..contact import surface_intersections
     from ..export import render_strip, write_obj_sequence, write_vertex_animation
-    from ..infer import count_intersecting_frames
     from ..io import atomic_path, save_npz
 
     faces = inf.ids[0].data.faces
@@ -177,10 +181,14 @@ def write_outputs(out_dir: Path, anims: dict, inf, lip_mask, fps: float, referen
         name = "anim" if (key == "ipc" or "ipc" not in anims) else "anim_noipc"
         stats = {f"stat_{k}": np.asarray(v) for k, v in anim.stats.items()}
         extra = {} if anim.jaw is None else {"jaw": anim.jaw}
-        bad = count_intersecting_frames(anim.face, faces, lip_mask)
+        hits = surface_intersections(anim.face, faces, lip_mask)
+        bad = hits["intersecting"]
+        regions = {k: v for k, v in hits.items() if k != "intersecting"}
+        per_region = {f"intersecting_{k}": v for k, v in regions.items()}
         save_npz(out_dir / f"{name}.npz", {"face": anim.face, "faces": faces, "neutral": neutral, "nodes": anim.nodes,
-                                           **extra, "intersecting": bad, **stats})  # fmt: skip
+                                           **extra, "intersecting": bad, **per_region, **stats})  # fmt: skip
         report[key] = {"frames": len(anim.face), "intersecting_frames": int(bad.sum()),
+                       "intersecting_regions": {k: int(v.sum()) for k, v in regions.items()},
                        "seconds_per_frame": float(np.mean(anim.stats["seconds"]))}  # fmt: skip
         if reference is not None:
             report[key]["error_mm"] = float(np.linalg.norm(anim.face - reference, axis=-1).mean())
