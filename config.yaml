@@ -6,6 +6,7 @@ seed: 0                           # seed of the learned stages (mapping, trainin
 experiments:
   variants: [CSWL]                # models trained and evaluated by `snakemake` (rule all)
   table1: [N, CS, CSL, CSW, CSWL, displacement, single, yang2022]  # `snakemake table1`
+  table1_seeds: [0, 1]            # every Table 1 model once per seed (mean and spread); seed 1's: <model>-seed1
   single_identities: [id0, id1, id2]  # identities with their own single-identity models (single, yang2022)
   variant_settings:               # train_actuation keys of one variant over the section's
     displacement: {steps: 1500, lr: 3.0e-3, val_every: 100}  # no physics: validation 0.99 mm at step 200, 0.73 at 1600

@@ -57,11 +57,22 @@ def test_table1_has_every_variant_and_the_rig(run):
     # can go below the capture noise (0.05 mm per coordinate: a mean distance of 0.08 mm); every physics model
     # starts from the identity's rig (expression_basis), so a few steps leave it near the rig
     noise_floor = 0.05 * np.sqrt(8 / np.pi)  # mean length of a 3-D Gaussian vector
+    table = {r["method"]: r for r in csv.DictReader(open(run / "results/all/evaluate/table1/table1.csv"))}
     for name, value in rows.items():
-        if name != "Linear Blendshape Rig":
-            e = np.load(run / f"results/all/evaluate/models/{name}/evaluation.npz")["frame_errors"]
-            assert abs(value - e.mean()) < 1e-6 and len(e) == (10 if name.startswith(("single", "yang")) else 30)
+        if name != "Linear Blendshape Rig":  # two seeds (tests/e2e/config.yaml): the mean and spread of their means
+            means = []
+            for model in (name, f"{name}-seed1"):
+                e = np.load(run / f"results/all/evaluate/models/{model}/evaluation.npz")["frame_errors"]
+                assert len(e) == (10 if name.startswith(("single", "yang")) else 30)
+                means.append(e.mean())
+            assert abs(value - np.mean(means)) < 1e-6 and table[name]["seeds"] == "2"
+            assert abs(float(table[name]["seed_std_mm"]) - np.std(means, ddof=1)) < 1e-6
         assert 0.9 * noise_floor < value < 3.0 * rows["Linear Blendshape Rig"], (name, value, rows)
+    # the seeds trained apart: seed 1's models differ from seed 0's
+    logs = [json.loads((run / f"results/all/train_actuation/{m}/train_log.json").read_text())
+            for m in ("CSWL", "CSWL-seed1")]  # fmt: skip
+    first = [next(r["position"] for r in log if r["phase"] == "train") for log in logs]
+    assert first[0] != first[1], first
     from physface.evaluate import disentanglement
 
     scores = json.loads((run / "results/all/evaluate/table1/disentanglement.json").read_text())

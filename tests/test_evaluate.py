@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import torch
 from physface.evaluate import disentanglement, load_model, modulation_codes, reconstruct, tsne, vertex_errors
 from physface.train import Trainer
@@ -104,7 +105,34 @@ def test_per_model_evaluations_gather_into_the_same_table(tmp_path):
                             tmp_path / "gathered")  # fmt: skip
     assert gathered["table"][0][0] == "Linear Blendshape Rig"
     assert abs(gathered["table"][1][1] - direct["table"][1][1]) < 1e-5
-    assert (tmp_path / "gathered/table1.csv").read_text().splitlines()[0] == "method,vertex_error_mm"
+    assert (tmp_path / "gathered/table1.csv").read_text().splitlines()[0] == "method,vertex_error_mm,seed_std_mm,seeds"
+
+
+def test_the_seeds_of_a_model_make_one_row_with_their_spread(tmp_path):
+    """Table 1 over seeds: 'CSWL' and 'CSWL-seed1' are one row (mean of the seeds' means, sample std over them);
+    the rig and one-seed models have no spread; the scatter pairs the first seed's models only."""
+    import csv
+
+    from physface.evaluate import scatter_pairs, seed_base, write_report
+
+    assert [seed_base(n) for n in ("CSWL-seed1", "single-id0-seed12", "single-id0", "CSWL-seedx")] == [
+        "CSWL", "single-id0", "single-id0", "CSWL-seedx"]  # fmt: skip
+    rig = {"a": np.array([0.5, 0.7])}
+    res = lambda name, e, ids=("a",): {"name": name, "identities": list(ids), "frame_errors": np.asarray(e),  # noqa: E731
+                                       "codes": None, "labels": None, "cross": []}  # fmt: skip
+    results = [res("CSWL", [0.2, 0.4]), res("CSWL-seed1", [0.4, 0.6]), res("single-a", [0.3, 0.3]),
+               res("single-a-seed1", [9.0, 9.0])]  # fmt: skip
+    out = write_report(results, rig, tmp_path)
+    rows = {r["method"]: r for r in csv.DictReader(open(tmp_path / "table1.csv"))}
+    assert list(rows) == ["Linear Blendshape Rig", "CSWL", "single-a"]
+    assert float(rows["CSWL"]["vertex_error_mm"]) == pytest.approx(0.4)  # (0.3 + 0.5) / 2
+    assert float(rows["CSWL"]["seed_std_mm"]) == pytest.approx(np.std([0.3, 0.5], ddof=1), abs=1e-6)
+    assert rows["CSWL"]["seeds"] == "2" and rows["Linear Blendshape Rig"]["seed_std_mm"] == ""
+    assert float(rows["single-a"]["vertex_error_mm"]) == pytest.approx((0.3 + 9.0) / 2, abs=1e-6)
+    assert "| CSWL | 0.4000 | 0.1414 | 2 |" in (tmp_path / "table1.md").read_text()
+    assert out["table"][1] == ("CSWL", pytest.approx(0.4))
+    pairs = scatter_pairs(results, rig)
+    assert [(m.tolist(), s.tolist()) for m, s in pairs] == [([0.2, 0.4], [0.3, 0.3])]
 
 
 def test_the_scatter_pairs_each_single_model_with_its_own_identity_frames():

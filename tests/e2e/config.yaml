@@ -3,6 +3,7 @@
 experiments:
   variants: [CSWL]
   single_identities: [id0]
+  table1_seeds: [0, 1]
   variant_settings:
     displacement: {steps: 3, val_every: 2}
 

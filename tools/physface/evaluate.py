@@ -226,10 +226,27 @@ def load_model_evaluation(folder) -> dict:
     return {**meta, "frame_errors": arr["frame_errors"], "codes": arr.get("codes"), "labels": arr.get("labels")}
 
 
+def seed_base(name: str) -> str:
+    """A model's name without its seed suffix: 'CSWL-seed1' -> 'CSWL' (the workflow's names of other seeds)."""
+    base, sep, seed = name.rpartition("-seed")
+    return base if sep and seed.isdigit() else name
+
+
+def seed_rows(results: list[dict]) -> list[tuple[str, float, float | None, int]]:
+    """Table 1's model rows: per model (its seeds together, in order of first appearance) the mean over seeds of
+    the mean frame error, the standard deviation over seeds (None for one seed) and the number of seeds."""
+    groups: dict[str, list[float]] = {}
+    for r in results:
+        groups.setdefault(seed_base(r["name"]), []).append(float(np.mean(r["frame_errors"])))
+    return [(n, float(np.mean(v)), float(np.std(v, ddof=1)) if len(v) > 1 else None, len(v))
+            for n, v in groups.items()]  # fmt: skip
+
+
 def write_report(results: list[dict], rig_residuals: dict[str, np.ndarray], out_dir, seed: int = 0) -> dict:
-    """Table 1 (the rig row from the identities' test residuals, in training order), per-frame errors, T-SNE and
-    style scores and the cross-identity table from the per-model results; writes table1.csv, table1.md,
-    errors.npz, scatter.png, tsne.png, disentanglement.json, cross_identity.csv into ``out_dir``."""
+    """Table 1 (the rig row from the identities' test residuals, in training order; a model trained with several
+    seeds as one row: the mean over seeds and their spread), per-frame errors, T-SNE and style scores and the
+    cross-identity table from the per-model results; writes table1.csv, table1.md, errors.npz, scatter.png,
+    tsne.png, disentanglement.json, cross_identity.csv into ``out_dir``."""
     import json
     from pathlib import Path
 
@@ -237,24 +254,28 @@ def write_report(results: list[dict], rig_residuals: dict[str, np.ndarray], out_
 
     out_dir = Path(out_dir)
     rig_frames = np.concatenate(list(rig_residuals.values()))
-    rows = [("Linear Blendshape Rig", float(rig_frames.mean()))]
+    rows = [("Linear Blendshape Rig", float(rig_frames.mean()), None, 0)] + seed_rows(results)
     per_frame = {"rig": rig_frames}
     scores, embeddings, cross = {}, {}, []
     for r in results:
         per_frame[r["name"]] = r["frame_errors"]
-        rows.append((r["name"], float(np.mean(r["frame_errors"]))))
         if r["codes"] is not None:
             scores[r["name"]] = disentanglement(r["codes"], r["labels"], seed=seed)
-            embeddings[r["name"]] = (tsne(r["codes"], seed=seed), r["labels"])
+            if seed_base(r["name"]) == r["name"]:  # one T-SNE panel per model (its first seed)
+                embeddings[r["name"]] = (tsne(r["codes"], seed=seed), r["labels"])
         cross += r["cross"]
+    fmt_std = lambda v: "" if v is None else f"{v:.6f}"  # noqa: E731
     with outputs_together():  # every report file or none
         with atomic_path(out_dir / "table1.csv") as tmp:
-            tmp.write_text("method,vertex_error_mm\n" + "".join(f"{n},{v:.6f}\n" for n, v in rows))
+            tmp.write_text("method,vertex_error_mm,seed_std_mm,seeds\n"
+                           + "".join(f"{n},{v:.6f},{fmt_std(sd)},{k or ''}\n" for n, v, sd, k in rows))  # fmt: skip
         with atomic_path(out_dir / "table1.md") as tmp:
             tmp.write_text(
-                "| Methods | Vertex Error (mm) |\n|---|---|\n" + "".join(f"| {n} | {v:.4f} |\n" for n, v in rows)
+                "| Methods | Vertex Error (mm) | Spread over seeds (std, mm) | Seeds |\n|---|---|---|---|\n"
+                + "".join(f"| {n} | {v:.4f} | {'-' if sd is None else f'{sd:.4f}'} | {k or '-'} |\n"
+                          for n, v, sd, k in rows)
                 + _cross_markdown(cross)
-            )
+            )  # fmt: skip
         cols = ["model", "task", "target", "source", "frames", "error_mm", "own_style_error_mm", "style_gap_mm",
                 "rig_error_mm"]  # fmt: skip
         with atomic_path(out_dir / "cross_identity.csv") as tmp:
@@ -264,7 +285,7 @@ def write_report(results: list[dict], rig_residuals: dict[str, np.ndarray], out_
         with atomic_path(out_dir / "disentanglement.json") as tmp:
             tmp.write_text(json.dumps(scores, indent=2))
         _plots(per_frame, embeddings, out_dir, scatter_pairs(results, rig_residuals))
-    return {"table": rows, "disentanglement": scores, "cross_identity": cross}
+    return {"table": [r[:2] for r in rows], "table_seeds": rows, "disentanglement": scores, "cross_identity": cross}
 
 
 def run_evaluation(models: list[tuple[str, str, str]], identities: dict[str, tuple[IdentityData, dict, dict]],
@@ -305,7 +326,7 @@ def scatter_pairs(results: list[dict], rig_residuals: dict[str, np.ndarray], mul
     """(multi-identity frame errors, single-identity frame errors) per single-identity model, the same test frames
     of the same identity: the multi-identity model's frames are concatenated in training order (the order of
     ``rig_residuals``), a single model's are its identity's."""
-    by_name = {r["name"]: r for r in results}
+    by_name = {r["name"]: r for r in results if seed_base(r["name"]) == r["name"]}  # the first seed's models
     if multi not in by_name:
         return []
     start, offsets = 0, {}
@@ -313,7 +334,7 @@ def scatter_pairs(results: list[dict], rig_residuals: dict[str, np.ndarray], mul
         offsets[name] = (start, start + len(res))
         start += len(res)
     pairs = []
-    for r in results:
+    for r in by_name.values():
         if r["name"].startswith("single") and len(r["identities"]) == 1 and r["identities"][0] in offsets:
             a, b = offsets[r["identities"][0]]
             pairs.append((np.asarray(by_name[multi]["frame_errors"][a:b]), np.asarray(r["frame_errors"])))

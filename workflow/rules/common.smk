@@ -89,8 +89,30 @@ def model_names(variants):
     return names
 
 
+# Table 1's seeds: a model trained with the top-level seed keeps its name, one with another seed n is named
+# "<model>-seed<n>" (CSWL-seed1, single-id0-seed1)
+TABLE1_SEEDS = list(config["experiments"].get("table1_seeds") or [config["seed"]])
+
+
+def seeded(names, seeds):
+    """Model names once per seed (all seeds of a model together)."""
+    return [n if s == config["seed"] else f"{n}-seed{s}" for n in names for s in seeds]
+
+
+def model_seed(model):
+    """(the model's name without its seed suffix, its training seed)."""
+    base, sep, seed = model.rpartition("-seed")
+    if sep and seed.isdigit():
+        return base, int(seed)
+    return model, config["seed"]
+
+
+def model_variant(model):
+    return model_seed(model)[0].partition("-")[0]
+
+
 def model_identities(model):
-    variant, _, identity = model.partition("-")
+    variant, _, identity = model_seed(model)[0].partition("-")
     return [identity] if variant in SINGLE_VARIANTS else TRAIN_IDENTITIES
 
 
@@ -131,7 +153,7 @@ def variant_settings(variant):
 
 
 def train_json(model):
-    cfg = variant_settings(model.partition("-")[0])
+    cfg = variant_settings(model_variant(model))
     if cfg.get("contact") is None:  # contact is the fine-tuning's (finetune_json)
         cfg.pop("contact", None)
     return json.dumps(cfg, sort_keys=True, separators=(",", ":"))
@@ -143,7 +165,7 @@ def finetune_json(model):
     if tune.get("contact") is None:
         tune["contact"] = config["infer"].get("contact") or {}
     # it starts from the trained model: no physics-informed regression
-    cfg = {**variant_settings(model.partition("-")[0]), **tune, "fit_steps": 0}
+    cfg = {**variant_settings(model_variant(model)), **tune, "fit_steps": 0}
     return json.dumps(cfg, sort_keys=True, separators=(",", ":"))
 
 
@@ -157,9 +179,9 @@ def per_identity_args(inputs, identities, keys=PER_IDENTITY_INPUTS):
 
 
 def table_models(table):
-    return model_names(
-        config["experiments"]["variants" if table == "main" else "table1"]
-    )
+    if table == "main":
+        return model_names(config["experiments"]["variants"])
+    return seeded(model_names(config["experiments"]["table1"]), TABLE1_SEEDS)
 
 
 def evaluate_inputs(models):
@@ -184,7 +206,7 @@ def evaluate_args(inputs, model):
     args = per_identity_args(
         inputs, TRAIN_IDENTITIES, PER_IDENTITY_INPUTS + ("test", "expressions")
     )
-    if model not in config["experiments"]["cross_identity"]:
+    if model_seed(model)[0] not in config["experiments"]["cross_identity"]:
         return args
     # synthetic identities carry cross-identity truth (style transfer, retargeting)
     for ident, truth in zip(TRAIN_IDENTITIES, inputs["truth"]):

@@ -5,7 +5,8 @@
 #        the capture and the bones); results/all/train_actuation/{model}/{model.pt, model.json, train_log.json,
 #        train_curve.png, bases.npz}; a checkpoint.pt beside them that a rerun of the same run resumes from. {model} is a
 #        variant (N, CS, CSL, CSW, CSWL, displacement) or, for the single-identity variants,
-#        "<variant>-<identity>" (single-id0, yang2022-id0, ...).
+#        "<variant>-<identity>" (single-id0, yang2022-id0, ...), with "-seed<n>" when trained with another seed
+#        than the top-level one (Table 1's experiments.table1_seeds: CSWL-seed1, single-id0-seed1).
 
 
 rule fit_lattice:
@@ -61,7 +62,7 @@ rule train_actuation:
         checkpoint=lambda wildcards, output: os.path.join(
             os.path.dirname(output.model), "checkpoint.pt"
         ),
-        seed=config["seed"],
+        seed=lambda wildcards: model_seed(wildcards.model)[1],
     shell:
         "physface train-actuation {params.identities} --config '{params.config}' --seed {params.seed}"
         " --threads {threads} --out-model {output.model} --out-meta {output.meta} --out-log {output.log_json}"
@@ -104,7 +105,7 @@ rule finetune_contact:
         checkpoint=lambda wildcards, output: os.path.join(
             os.path.dirname(output.model), "checkpoint.pt"
         ),
-        seed=config["seed"],
+        seed=lambda wildcards: model_seed(wildcards.model)[1],
     shell:
         "physface train-actuation {params.identities} --config '{params.config}' --seed {params.seed}"
         " --threads {threads} --init-model {input.init_model} --init-meta {input.init_meta}"

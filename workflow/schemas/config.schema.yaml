@@ -435,6 +435,14 @@ properties:
         type: array
         items: {enum: [N, CS, CSL, CSW, CSWL, displacement, single, yang2022]}
         default: [N, CS, CSL, CSW, CSWL, displacement, single, yang2022]
+      table1_seeds:
+        description: >-
+          Training seeds of every Table 1 model (mean and spread over them); the top-level seed's models keep their
+          names, another seed n's are named <model>-seed<n>. Empty - the top-level seed alone.
+        type: array
+        items: {type: integer, minimum: 0}
+        uniqueItems: true
+        default: [0, 1]
       single_identities:
         description: Training identities that get their own single-identity models (empty - the first three).
         type: array
