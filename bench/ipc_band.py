@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 import time
@@ -20,6 +21,7 @@ from pathlib import Path
 import click
 import numpy as np
 
+PHYSFACE = shutil.which("physface", path=os.path.dirname(sys.executable)) or "physface"
 TASKS = {"press": ["--jaw-close-deg", "8.0"], "friction": ["--friction", "0.5", "--jaw-close-deg", "8.0"]}
 
 
@@ -28,7 +30,7 @@ def infer_command(root: Path, ident: str, model: str, frames: int, extra: list[s
     m = root / "results/all/train_actuation" / model
     config = {"batch": 8, "contact": {"dhat_mm": 0.2, "rtol": 1e-5, "band_mm": band}}
     return [
-        "physface", "infer", "--model", str(m / "model.pt"), "--model-meta", str(m / "model.json"), "--identity", ident,
+        PHYSFACE, "infer", "--model", str(m / "model.pt"), "--model-meta", str(m / "model.json"), "--identity", ident,
         "--hexmesh", str(r / "voxelize/hexmesh.npz"), "--embedding", str(r / "voxelize/embedding.npz"),
         "--meta", str(r / "capture/meta.npz"), "--mapping", str(r / "pretrain_mapping/mapping.pt"),
         "--mapping-meta", str(r / "pretrain_mapping/mapping.json"), "--expressions", str(r / "capture/expressions.npz"),

@@ -143,6 +143,11 @@ def test_inference_examples_are_intersection_free_with_ipc_and_show_each_effect(
         assert again == noipc["intersecting"].tolist(), path
     anim = np.load(run / "results/id0/infer/reconstruct/anim.npz")
     assert anim["face"].shape[0] == 10 and (run / "results/id0/infer/reconstruct/anim.exr").is_file()
+    from physface.export import read_usd_points
+
+    usd_face, usd_jaw, _ = read_usd_points(run / "results/id0/infer/reconstruct/anim.usdc")
+    np.testing.assert_allclose(usd_face, anim["face"], atol=1e-4)
+    np.testing.assert_allclose(usd_jaw, anim["jaw"], atol=1e-6)
 
 
 def test_training_logs_and_a_rerun_has_nothing_to_do(run):

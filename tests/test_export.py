@@ -36,3 +36,39 @@ def test_obj_sequence_and_png_strip(tmp_path):
     render_strip(tmp_path / "strip.png", frames, F, count=3, size=96)
     png = (tmp_path / "strip.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 1000
+
+
+def test_usd_point_cache_round_trips_the_face_and_the_mandible_motion(tmp_path):
+    """Read back with pxr alone: the points per time code, mm units, Y up, the frame rate, the topology, and the
+    mandible's world points (USD's row-vector transform applied to the rest bone) equal to jaw @ rest."""
+    import pytest
+    from physface.export import read_usd_points, write_usd
+    from pxr import Usd, UsdGeom
+
+    V, F, frames = _animation(T=5)
+    a = np.linspace(0.0, 0.3, 5)  # the jaw opens about x through a hinge at (0, 2, -3), and slides forward
+    jaw = np.tile(np.eye(4), (5, 1, 1))
+    jaw[:, 1, 1], jaw[:, 1, 2], jaw[:, 2, 1], jaw[:, 2, 2] = np.cos(a), -np.sin(a), np.sin(a), np.cos(a)
+    hinge = np.array([0.0, 2.0, -3.0])
+    jaw[:, :3, 3] = hinge - np.einsum("tij,j->ti", jaw[:, :3, :3], hinge) + np.array([0.0, 0.0, 1.0]) * a[:, None]
+    bone_v, bone_f = box_surface((4.0, 2.0, 3.0), corner=(-2.0, -4.0, -1.0))
+    write_usd(tmp_path / "anim.usdc", frames, F, fps=24.0, jaw=jaw, mandible=(bone_v, bone_f))
+    stage = Usd.Stage.Open(str(tmp_path / "anim.usdc"))
+    assert UsdGeom.GetStageMetersPerUnit(stage) == pytest.approx(0.001) and UsdGeom.GetStageUpAxis(stage) == "Y"
+    assert stage.GetTimeCodesPerSecond() == 24.0 and (stage.GetStartTimeCode(), stage.GetEndTimeCode()) == (0, 4)
+    face = UsdGeom.Mesh(stage.GetPrimAtPath("/Root/Face"))
+    assert list(face.GetFaceVertexCountsAttr().Get()) == [3] * len(F)
+    assert np.array_equal(np.asarray(face.GetFaceVertexIndicesAttr().Get()).reshape(-1, 3), F)
+    for t in range(5):
+        np.testing.assert_allclose(np.asarray(face.GetPointsAttr().Get(Usd.TimeCode(t))), frames[t], atol=1e-5)
+    bone = stage.GetPrimAtPath("/Root/Mandible/Bone")
+    rest = np.asarray(UsdGeom.Mesh(bone).GetPointsAttr().Get(), np.float64)
+    np.testing.assert_allclose(rest, bone_v, atol=1e-5)
+    for t in (0, 2, 4):
+        M = np.asarray(UsdGeom.Xformable(bone).ComputeLocalToWorldTransform(Usd.TimeCode(t)))
+        world = np.c_[rest, np.ones(len(rest))] @ M  # USD: row vectors
+        np.testing.assert_allclose(world[:, :3], bone_v @ jaw[t, :3, :3].T + jaw[t, :3, 3], atol=1e-4)
+    back, jaw_back, fps = read_usd_points(tmp_path / "anim.usdc")
+    np.testing.assert_allclose(back, frames, atol=1e-5)
+    np.testing.assert_allclose(jaw_back, jaw, atol=1e-9)
+    assert fps == 24.0 and not list(tmp_path.glob(".anim*"))  # no temporary left

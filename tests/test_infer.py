@@ -82,18 +82,26 @@ def test_infer_cli_writes_every_export_and_refuses_bad_input(trained, tmp_path):
 
     base = _infer_files(tmp_path, trained)
     out = tmp_path / "out"
+    from physface.io import save_npz
+
+    bone_v = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+    save_npz(tmp_path / "mandible.npz", {"vertices": bone_v, "faces": np.array([[0, 1, 2]])})
     r = CliRunner().invoke(main, [*base, "--style", "a:0.5,b:0.5", "--weights", str(tmp_path / "w.npz"),
-                                  "--paralysis", "left", "--out-dir", str(out)])  # fmt: skip
+                                  "--paralysis", "left", "--mandible", str(tmp_path / "mandible.npz"),
+                                  "--out-dir", str(out)])  # fmt: skip
     assert r.exit_code == 0, r.output
     anim = np.load(out / "anim.npz")
     assert anim["face"].shape[0] == 3 and (out / "anim_noipc.npz").is_file()
+    from physface.export import read_usd_points
+
+    usd_face, usd_jaw, fps = read_usd_points(out / "anim.usdc")  # the DCC asset: the same motion
+    np.testing.assert_allclose(usd_face, anim["face"], atol=1e-4)
+    np.testing.assert_allclose(usd_jaw, anim["jaw"], atol=1e-6)
     report = json.loads((out / "report.json").read_text())
     assert report["ipc"]["intersecting_frames"] == 0 and report["noipc"]["frames"] == 3
     assert len(list((out / "frames").glob("*.obj"))) == 3 and (out / "anim.exr").is_file()
     assert (out / "strip.png").stat().st_size > 1000
     # the first 2 frames against a reference: the error is the mean distance to it, per run
-    from physface.io import save_npz
-
     neutral = trained[0][1].frames_face[0]
     save_npz(tmp_path / "ref.npz", {"face": np.stack([neutral] * 3)})
     r = CliRunner().invoke(main, [*base, "--style", "b", "--weights", str(tmp_path / "w.npz"), "--frames", "2",
@@ -114,6 +122,8 @@ def test_infer_cli_writes_every_export_and_refuses_bad_input(trained, tmp_path):
                  "out of range"),
         "ref": (["--style", "a", "--weights", str(tmp_path / "w.npz"), "--reference", str(tmp_path / "w.npz")],
                 "missing key(s) face"),
+        "bone": (["--style", "a", "--weights", str(tmp_path / "w.npz"), "--mandible", str(tmp_path / "w.npz")],
+                 "missing key(s) vertices"),
     }  # fmt: skip
     for name, (args, msg) in bad.items():
         target = tmp_path / f"bad_{name}"

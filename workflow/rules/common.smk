@@ -255,6 +255,7 @@ def infer_inputs(wildcards):
     source = infer_partner(ident) if task == "retarget" else ident
     files["weights"] = identity_inputs(source)["weights"]
     files["test"] = identity_inputs(ident)["test"]
+    files["mandible"] = expand(rules.synth.output.mandible, identity=ident)[0]
     return files
 
 
@@ -273,7 +274,7 @@ def infer_args(wildcards, input):
         f" --embedding {input.embedding} --meta {input.meta} --mapping {input.mapping}"
         f" --mapping-meta {input.mapping_meta} --expressions {input.expressions}"
         f" --style {style} --weights {input.weights}"
-        f" --weights-key test_weights --frames {frames} --ipc"
+        f" --weights-key test_weights --frames {frames} --ipc --mandible {input.mandible}"
     )
     if (
         task != "retarget"

@@ -1,8 +1,8 @@
 # Inference (paper 4.4, 5.2-5.4): the trained model drives each training identity with and without IPC contact.
 # Needs: the model of experiments.infer.model and, per identity, its lattice, embedding, meta, mapping,
 #        blendweights and test capture (and a partner identity's blendweights or style).
-# Makes: results/{identity}/infer/{task}/{anim.npz, anim_noipc.npz, anim.exr, anim.json, strip.png, frames/,
-#        report.json} for the tasks reconstruct, transfer, retarget, friction, paralysis, osteotomy, and
+# Makes: results/{identity}/infer/{task}/{anim.npz, anim_noipc.npz, anim.exr, anim.exr.json, anim.usdc,
+#        strip.png, frames/, report.json} for the tasks reconstruct, transfer, retarget, friction, paralysis, osteotomy, and
 #        results/all/infer/{summary.json, summary.md} (intersections, time per frame, IPC error change, effects).
 
 

@@ -57,16 +57,19 @@ log = logging.getLogger("physface.infer")
               help="Keep IPC frames that miss the contact tolerance, recorded as unconverged (default: stop).")
 @click.option("--config", "config_json", default=None, help="infer settings (InferConfig fields) as JSON.")
 @click.option("--fps", type=float, default=30.0, show_default=True, help="Frame rate written to the exports.")
+@click.option("--mandible", type=IN_FILE, default=None,
+              help="The identity's capture/mandible.npz: the bone mesh in anim.usdc, moved by the model's jaw.")
 @click.option("--out-dir", required=True, type=OUT_DIR, help="Output folder.")
 @click.option("--threads", type=click.IntRange(min=1), default=1, show_default=True, help="Torch CPU threads.")
 @common_options
 def command(model, model_meta, model_bases, identity, hexmesh, embedding, meta, mapping, mapping_meta, expressions,
             style, weights, weights_key, frames, reference, ipc, friction, paralysis, osteotomy_scale, jaw_close_deg,
-            allow_unconverged, config_json, fps, out_dir, threads, device, seed, progress):  # fmt: skip
+            allow_unconverged, config_json, fps, mandible, out_dir, threads, device, seed, progress):  # fmt: skip
     """Animate an identity with a trained model: its geometry, a (blended) style, any blendweight sequence.
 
     Writes anim.npz (with --ipc the contact-aware result; anim_noipc.npz beside it), an OBJ sequence,
-    an OpenEXR vertex-animation texture anim.exr (+ .json), strip.png and report.json (per-frame solver stats,
+    an OpenEXR vertex-animation texture anim.exr (+ .json), a USD point cache anim.usdc (the face and the
+    mandible's motion, mm), strip.png and report.json (per-frame solver stats,
     frames whose face surface intersects with and without contact, and where).
 
     Example:
@@ -109,6 +112,17 @@ def command(model, model_meta, model_bases, identity, hexmesh, embedding, meta, 
     target, lip_mask, meta_arrays = load_target(identity, hexmesh, embedding, meta, mapping, mapping_meta, K,
                                                 expressions)  # fmt: skip
     w = load_weights(weights, weights_key, K)
+    bone = None
+    if mandible is not None:
+        m = load_npz(mandible, required=("vertices", "faces"))
+        bone = (np.asarray(m["vertices"], np.float64), np.asarray(m["faces"], np.int64))
+        vm, fm = bone
+        if vm.ndim != 2 or vm.shape[1] != 3 or fm.ndim != 2 or fm.shape[1] != 3 or fm.min() < 0 or fm.max() >= len(vm):
+            raise InputError(mandible, "vertices must be (V,3) and faces (F,3) indices into them")
+        if osteotomy_scale is not None and "jaw_origin" in meta_arrays:  # the reshaped bone the face followed
+            from ..infer import scale_mandible
+
+            bone = (scale_mandible(bone[0], osteotomy_scale, np.asarray(meta_arrays["jaw_origin"])), bone[1])
     if frames is not None:
         w = w[:frames]
     ref = None
@@ -166,12 +180,13 @@ def command(model, model_meta, model_bases, identity, hexmesh, embedding, meta, 
                                    "as unconverged)") from exc  # fmt: skip
     if para is not None:
         run["paralysis_vertices"] = int(para.sum())
-    write_outputs(Path(out_dir), anims, inf, lip_mask, fps, reference=ref, run=run)
+    write_outputs(Path(out_dir), anims, inf, lip_mask, fps, reference=ref, run=run, mandible=bone)
 
 
-def write_outputs(out_dir: Path, anims: dict, inf, lip_mask, fps: float, reference=None, run=None) -> None:
+def write_outputs(out_dir: Path, anims: dict, inf, lip_mask, fps: float, reference=None, run=None,
+                  mandible=None) -> None:  # fmt: skip
     from ..contact import surface_intersections
-    from ..export import render_strip, write_obj_sequence, write_vertex_animation
+    from ..export import render_strip, write_obj_sequence, write_usd, write_vertex_animation
     from ..io import atomic_path, save_npz
 
     faces = inf.ids[0].data.faces
@@ -198,6 +213,7 @@ def write_outputs(out_dir: Path, anims: dict, inf, lip_mask, fps: float, referen
     final = anims.get("ipc", anims["noipc"])
     write_obj_sequence(out_dir / "frames", final.face, faces)
     write_vertex_animation(out_dir / "anim.exr", final.face, neutral, fps=fps)
+    write_usd(out_dir / "anim.usdc", final.face, faces, fps=fps, jaw=final.jaw, mandible=mandible)
     render_strip(out_dir / "strip.png", final.face, faces)
     with atomic_path(out_dir / "report.json") as tmp:
         tmp.write_text(json.dumps(report, indent=2))
