@@ -27,6 +27,7 @@ rule all:
         expand(rules.pretrain_mapping.output.report, identity=IDENTITIES),
         expand(rules.evaluate.output.table, table="main"),
         rules.infer_summary.output.json,
+        expand(rules.video.output.video, identity=INFER_IDENTITIES, task=INFER_TASKS),
 
 
 rule table1:

@@ -143,6 +143,14 @@ def test_inference_examples_are_intersection_free_with_ipc_and_show_each_effect(
         assert again == noipc["intersecting"].tolist(), path
     anim = np.load(run / "results/id0/infer/reconstruct/anim.npz")
     assert anim["face"].shape[0] == 10 and (run / "results/id0/infer/reconstruct/anim.exr").is_file()
+    import imageio.v3 as iio
+
+    for task in ("reconstruct", "press", "retarget"):  # every infer run has its video
+        info = json.loads((run / f"results/id0/infer/{task}/video.mp4.json").read_text())
+        want = ["linear rig", "model", "model + IPC"] if task == "retarget" else ["capture", "linear rig", "model",
+                                                                                  "model + IPC"]  # fmt: skip
+        assert info["panels"] == want and info["frames"] == 10
+        assert iio.imread(run / f"results/id0/infer/{task}/video.mp4").shape[0] == 10
     from physface.export import read_usd_points
 
     usd_face, usd_jaw, _ = read_usd_points(run / "results/id0/infer/reconstruct/anim.usdc")

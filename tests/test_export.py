@@ -72,3 +72,40 @@ def test_usd_point_cache_round_trips_the_face_and_the_mandible_motion(tmp_path):
     np.testing.assert_allclose(back, frames, atol=1e-5)
     np.testing.assert_allclose(jaw_back, jaw, atol=1e-9)
     assert fps == 24.0 and not list(tmp_path.glob(".anim*"))  # no temporary left
+
+
+def test_render_video_writes_an_mp4_of_every_frame_and_refuses_mismatched_input(tmp_path):
+    """capture | linear rig | model | model + IPC and a lip close-up row: the MP4 decodes to T frames of 4 x 2
+    panels, moving frames differ, the rig panel is the expressions blended by the weights; a reference of another
+    vertex count is an error naming its file, and nothing is written."""
+    import imageio.v3 as iio
+    from click.testing import CliRunner
+    from physface.cli import main
+    from physface.io import save_npz
+    from physface.video import linear_rig
+
+    V, F, frames = _animation(T=6)
+    E = np.stack([V + [1.0, 0.0, 0.0], V * 1.1])
+    w = np.linspace(0, 1, 12).reshape(6, 2)
+    rig = linear_rig(V, E, w)
+    np.testing.assert_allclose(rig[3], V + w[3, 0] * (E[0] - V) + w[3, 1] * (E[1] - V))
+    save_npz(tmp_path / "anim.npz", {"face": frames, "faces": F, "neutral": V})
+    save_npz(tmp_path / "anim_noipc.npz", {"face": frames + 0.1, "faces": F, "neutral": V})
+    save_npz(tmp_path / "test.npz", {"face": np.concatenate([frames, frames]) + 0.2})
+    save_npz(tmp_path / "expr.npz", {"face": E})
+    save_npz(tmp_path / "w.npz", {"test_weights": w})
+    save_npz(tmp_path / "meta.npz", {"lip_mask": V[:, 1] < 1.0})
+    args = ["render-video", "--anim", str(tmp_path / "anim.npz"), "--reference", str(tmp_path / "test.npz"),
+            "--expressions", str(tmp_path / "expr.npz"), "--weights", str(tmp_path / "w.npz"),
+            "--meta", str(tmp_path / "meta.npz"), "--fps", "6", "--panel-px", "96"]  # fmt: skip
+    r = CliRunner().invoke(main, [*args, "--out", str(tmp_path / "v.mp4")])
+    assert r.exit_code == 0, r.output
+    video = iio.imread(tmp_path / "v.mp4")
+    assert video.shape == (6, 2 * 96, 4 * 96, 3)
+    assert np.abs(video[0].astype(int) - video[-1].astype(int)).mean() > 0.5  # the face moves
+    info = json.loads((tmp_path / "v.mp4.json").read_text())
+    assert info["panels"] == ["capture", "linear rig", "model", "model + IPC"] and info["frames"] == 6
+    save_npz(tmp_path / "bad.npz", {"face": np.zeros((6, len(V) + 1, 3))})
+    r = CliRunner().invoke(main, ["render-video", "--anim", str(tmp_path / "anim.npz"), "--reference",
+                                  str(tmp_path / "bad.npz"), "--out", str(tmp_path / "bad.mp4")])  # fmt: skip
+    assert r.exit_code == 1 and "bad.npz" in r.output and not (tmp_path / "bad.mp4").exists()

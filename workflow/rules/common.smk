@@ -259,6 +259,26 @@ def infer_inputs(wildcards):
     return files
 
 
+def video_inputs(wildcards):
+    """An infer run and what its video shows beside it: the capture, the linear rig's expressions and weights."""
+    ident, task = wildcards.identity, wildcards.task
+    run = expand(
+        "results/{identity}/infer/{task}/{name}.npz",
+        identity=ident,
+        task=task,
+        name=("anim", "anim_noipc"),
+    )
+    source = infer_partner(ident) if task == "retarget" else ident
+    return {
+        "anim": run[0],
+        "noipc": run[1],
+        "test": identity_inputs(ident)["test"],
+        "expressions": identity_inputs(ident)["expressions"],
+        "weights": identity_inputs(source)["weights"],
+        "meta": identity_inputs(ident)["meta"],
+    }
+
+
 def infer_args(wildcards, input):
     ident, task = wildcards.identity, wildcards.task
     style = infer_partner(ident) if task == "transfer" else ident

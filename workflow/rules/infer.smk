@@ -2,7 +2,7 @@
 # Needs: the model of experiments.infer.model and, per identity, its lattice, embedding, meta, mapping,
 #        blendweights and test capture (and a partner identity's blendweights or style).
 # Makes: results/{identity}/infer/{task}/{anim.npz, anim_noipc.npz, anim.exr, anim.exr.json, anim.usdc,
-#        strip.png, frames/, report.json} for the tasks reconstruct, transfer, retarget, friction, paralysis, osteotomy, and
+#        strip.png, frames/, report.json, video.mp4} for the tasks reconstruct, transfer, retarget, friction, paralysis, osteotomy, and
 #        results/all/infer/{summary.json, summary.md} (intersections, time per frame, IPC error change, effects).
 
 
@@ -15,6 +15,7 @@ rule infer:
         unpack(infer_inputs),
     output:
         anim="results/{identity}/infer/{task}/anim.npz",
+        noipc="results/{identity}/infer/{task}/anim_noipc.npz",
         report="results/{identity}/infer/{task}/report.json",
     log:
         "logs/infer/{identity}/{task}.log",
@@ -34,6 +35,32 @@ rule infer:
     shell:
         "physface infer {params.args} --config '{params.config}' --seed {params.seed}"
         " --threads {threads} --out-dir {params.out_dir} --no-progress 2> {log}"
+
+
+rule video:
+    input:
+        unpack(video_inputs),
+    output:
+        video="results/{identity}/infer/{task}/video.mp4",
+        info="results/{identity}/infer/{task}/video.mp4.json",
+    log:
+        "logs/video/{identity}/{task}.log",
+    benchmark:
+        "benchmarks/video/{identity}/{task}.tsv"
+    conda:
+        "../envs/physface.yaml"
+    resources:
+        mem_mb=2000,
+        runtime=30,
+    params:
+        reference=lambda wildcards, input: (
+            "" if wildcards.task == "retarget" else f"--reference {input.test}"
+        ),
+        fps=config["synth"]["fps"],
+    shell:
+        "physface render-video --anim {input.anim} --anim-noipc {input.noipc} {params.reference}"
+        " --expressions {input.expressions} --weights {input.weights} --weights-key test_weights"
+        " --meta {input.meta} --fps {params.fps} --out {output.video} --no-progress 2> {log}"
 
 
 rule infer_summary:

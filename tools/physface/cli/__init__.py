@@ -25,6 +25,7 @@ COMMANDS = {
     "evaluate-report": "evaluate_report",
     "infer": "infer",
     "infer-summary": "infer_summary",
+    "render-video": "render_video",
     "import-livelink": "import_livelink",
 }
 
