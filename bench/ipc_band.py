@@ -28,7 +28,8 @@ TASKS = {"press": ["--jaw-close-deg", "8.0"], "friction": ["--friction", "0.5", 
 def infer_command(root: Path, ident: str, model: str, frames: int, extra: list[str], band: float | None, out: Path):
     r = root / "results" / ident
     m = root / "results/all/train_actuation" / model
-    config = {"batch": 8, "contact": {"dhat_mm": 0.2, "rtol": 1e-5, "band_mm": band}}
+    contact = {"dhat_mm": 0.2, "rtol": 1e-5, **({} if band == "former" else {"band_mm": band})}
+    config = {"batch": 8, "contact": contact}
     return [
         PHYSFACE, "infer", "--model", str(m / "model.pt"), "--model-meta", str(m / "model.json"), "--identity", ident,
         "--hexmesh", str(r / "voxelize/hexmesh.npz"), "--embedding", str(r / "voxelize/embedding.npz"),
@@ -52,18 +53,22 @@ def whole_surface_hits(anim: Path) -> int:
 @click.command()
 @click.option("--root", required=True, type=click.Path(exists=True, file_okay=False), help="The DAG's folder.")
 @click.option("--identity", "identities", multiple=True, required=True)
-@click.option("--band", "bands", multiple=True, required=True, help="band_mm values; 'none' for the whole face.")
+@click.option("--band", "bands", multiple=True, required=True,
+              help="band_mm values; 'none' for the whole face; 'former' for code without the option (--physface).")
+@click.option("--physface", "physface_exe", default=None, help="The physface executable to run [beside Python].")
 @click.option("--model", default="CSWL", show_default=True)
 @click.option("--frames", default=30, show_default=True)
 @click.option("--out", required=True, type=click.Path(file_okay=False))
-def main(root, identities, bands, model, frames, out):
+def main(root, identities, bands, model, frames, out, physface_exe):
+    global PHYSFACE
+    PHYSFACE = physface_exe or PHYSFACE
     root, out = Path(root), Path(out)
     rows = []
     env = {**os.environ, "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
     for ident in identities:
         for task, extra in TASKS.items():
             for b in bands:
-                band = None if b.lower() == "none" else float(b)
+                band = None if b.lower() == "none" else b.lower() if b.lower() == "former" else float(b)
                 folder = out / f"{ident}-{task}-band{b}"
                 t0 = time.perf_counter()
                 subprocess.run(infer_command(root, ident, model, frames, extra, band, folder), check=True, env=env)
@@ -71,8 +76,9 @@ def main(root, identities, bands, model, frames, out):
                 rep = json.loads((folder / "report.json").read_text())
                 rows.append({"identity": ident, "task": task, "band_mm": band, "wall_s": round(wall, 1),
                              "ipc_s_per_frame": rep["ipc"]["seconds_per_frame"],
+                             "ipc_iterations": float(np.load(folder / "anim.npz")["stat_iterations"].mean()),
                              "ipc_intersecting": rep["ipc"]["intersecting_frames"],
-                             "ipc_regions": rep["ipc"]["intersecting_regions"],
+                             "ipc_regions": rep["ipc"].get("intersecting_regions"),
                              "ipctk_whole_surface": whole_surface_hits(folder / "anim.npz"),
                              "noipc_intersecting": rep["noipc"]["intersecting_frames"],
                              "ipc_error_mm": rep["ipc"].get("error_mm")})  # fmt: skip

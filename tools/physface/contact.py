@@ -50,9 +50,11 @@ class ContactConfig:
     """Friction coefficient mu at the contacts (0: frictionless); lagged from the previous frame."""
     friction_eps_mm: float = 1e-3
     """Smoothed static friction: sliding below this displacement per frame [mm] counts as sticking."""
-    band_mm: float | None = 10.0
+    band_mm: float | None = 20.0
     """Collision proxy of the lips: the lip mask grown by this distance on the rest face [mm] (Euclidean), so the
-    skin just outside the mask that the lips can reach is in the barrier too; None: the whole face surface."""
+    skin just outside the mask and the mouth's lining behind the lips, which the lips reach when the jaw closes,
+    are in the barrier too; None: the whole face surface. Measured on the default press example: at 10 mm 13 of
+    30 frames still intersect (the lining 10-12 mm from the mask), at 20 mm none."""
 
     @classmethod
     def from_dict(cls, d: dict | None) -> ContactConfig:
@@ -229,11 +231,20 @@ class ContactSolver:
         return tangential, P_prev
 
     # ------------------------------------------------------------------ solve
+    def toward(self, x0: np.ndarray, target: np.ndarray, fraction: float = 0.8) -> np.ndarray:
+        """A collision-free start on the way from x0 (N,3) to ``target`` (N,3), e.g. the frame's contact-free
+        equilibrium: ``fraction`` of the collision-free part of the straight line (ipctk's CCD), so that the
+        solve starts near the answer instead of walking there in capped steps."""
+        P0, P1 = self.proxy(x0), self.proxy(target)
+        alpha = self.ipctk.compute_collision_free_stepsize(self.mesh, P0, P1, narrow_phase_ccd=self.ccd)
+        return x0 + fraction * min(1.0, float(alpha)) * (target - x0)
+
     def solve(
         self, A: torch.Tensor, bone_targets: torch.Tensor | None, x0: np.ndarray, x_prev: np.ndarray | None = None,
         keep_state: bool = False,
     ) -> tuple[np.ndarray, ContactStats]:
-        """Contact-aware equilibrium of one frame: A (1,H,8,3,3), bone targets (1,B,3) or None, x0 (N,3).
+        """Contact-aware equilibrium of one frame: A (1,H,8,3,3), bone targets (1,B,3) or None, x0 (N,3) the
+        collision-free start (see :meth:`toward`).
 
         ``x_prev`` (N,3), the previous frame's result, anchors the lagged friction (when friction > 0).
         ``keep_state`` keeps what :meth:`adjoint` needs in ``stats.state``.
@@ -307,6 +318,8 @@ class ContactSolver:
                 log.info("contact: line search stalled at iteration %d (residual %.3g > rtol %.3g)", it, res,
                          cfg.rtol)  # fmt: skip
                 break
+            log.debug("contact: iteration %d residual %.3g step %.3g (of %.3g mm) collisions %d kappa %.3g", it,
+                      res, step, float(np.abs(dx).max()), len(cn), kappa)  # fmt: skip
             x, P, collisions, E, gE, F, R = xn, Pn, cn, En, gEn, Fn, Rn
             if cfg.barrier_stiffness is None and len(collisions):
                 dmin = collisions.compute_minimum_distance(self.mesh, P)

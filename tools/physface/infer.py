@@ -157,7 +157,9 @@ def animate(trainer: Trainer, weights: np.ndarray, style: torch.Tensor, cfg: Inf
             xs, st = [], []
             for t in tqdm(range(T), desc="infer ipc", disable=not progress):
                 A, _, targets = drive(slice(t, t + 1))
-                x_new, stats = solver.solve(A, targets, x_prev, x_prev=x_prev)
+                t0 = time.perf_counter()  # started on the way to the contact-free result (whose time is its own)
+                x_new, stats = solver.solve(A, targets, solver.toward(x_prev, x[t].cpu().numpy()), x_prev=x_prev)
+                stats.seconds = time.perf_counter() - t0
                 if not stats.converged and not cfg.allow_unconverged:
                     raise ConvergenceError("IPC contact solve", [t], [stats.residual])
                 if not stats.converged:
