@@ -26,10 +26,9 @@ rule evaluate_model:
     params:
         args=lambda wildcards, input: evaluate_args(input, wildcards.model),
         out_dir=lambda wildcards, output: os.path.dirname(output.npz),
-        seed=config["seed"],
     shell:
         "physface evaluate-model {params.args} --model {input.models[0]} --model-meta {input.model_metas[0]}"
-        " --name {wildcards.model} --seed {params.seed} --threads {threads} --out-dir {params.out_dir}"
+        " --name {wildcards.model} --threads {threads} --out-dir {params.out_dir}"
         " --no-progress 2> {log}"
 
 

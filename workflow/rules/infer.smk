@@ -31,9 +31,8 @@ rule infer:
         args=lambda wildcards, input: infer_args(wildcards, input),
         config=stage_json("infer"),
         out_dir=lambda wildcards, output: os.path.dirname(output.anim),
-        seed=config["seed"],
     shell:
-        "physface infer {params.args} --config '{params.config}' --seed {params.seed}"
+        "physface infer {params.args} --config '{params.config}'"
         " --threads {threads} --out-dir {params.out_dir} --no-progress 2> {log}"
 
 

@@ -15,10 +15,9 @@ from .options import IN_FILE, OUT_DIR, common_options
 @click.option("--name", required=True, help="The model's name in the tables (e.g. CSWL, single-id0).")
 @click.option("--out-dir", required=True, type=OUT_DIR, help="Output folder.")
 @click.option("--threads", type=int, default=1, show_default=True, help="Torch CPU threads.")
-@common_options
+@common_options(seed=False)
 def command(identities, hexmesh, embedding, capture, test, meta, weights, mapping, mapping_meta, expressions,
-            transfer_truth, retarget_truth, model, model_meta, name, out_dir, threads, device, seed,
-            progress):  # fmt: skip
+            transfer_truth, retarget_truth, model, model_meta, name, out_dir, threads, device, progress):  # fmt: skip
     """Evaluate one trained model (what `physface evaluate` does per model), for `physface evaluate-report`.
 
     Writes evaluation.npz (frame_errors: per test frame of its training identities [mm]; codes, labels: the

@@ -14,8 +14,8 @@ from .options import OUT_DIR, check_per_identity, common_options
 @click.option("--model-results", multiple=True, required=True, metavar="DIR",
               help="An evaluate-model output folder (repeat, in table order).")  # fmt: skip
 @click.option("--out-dir", required=True, type=OUT_DIR, help="Output folder.")
-@common_options
-def command(identities, weights, model_results, out_dir, device, seed, progress):
+@common_options(device=False)
+def command(identities, weights, model_results, out_dir, seed, progress):
     """Gather per-model evaluations into Table 1 (with the linear blendshape rig), errors.npz, scatter.png,
     tsne.png, disentanglement.json and cross_identity.csv (as `physface evaluate` writes them).
 

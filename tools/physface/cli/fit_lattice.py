@@ -21,8 +21,8 @@ log = logging.getLogger("physface.inversion")
 @click.option("--config", "config_json", default=None, help="InversionConfig fields as a JSON object.")
 @click.option("--mu", type=float, default=1.0, show_default=True, help="Shape-targeting stiffness (simulate.mu).")
 @click.option("--threads", type=int, default=1, show_default=True, help="Torch CPU threads.")
-@common_options
-def command(hexmesh, embedding, capture, out_fit, out_report, config_json, mu, threads, device, seed, progress):
+@common_options(device=False, seed=False)
+def command(hexmesh, embedding, capture, out_fit, out_report, config_json, mu, threads, progress):
     """Fit the lattice to every captured training frame: the start of physics-informed actuation training.
 
     Per frame the as-rigid-as-possible lattice deformation whose embedded face meets the capture and whose

@@ -18,8 +18,8 @@ log = logging.getLogger("physface.livelink")
 @click.option("--timecode-rate", type=float, default=60.0, show_default=True,
               help="Frames per second of the timecode's FF field (Live Link Face records at 60).")
 @click.option("--out", "out_weights", required=True, type=OUT_FILE, help="Output weights.npz (for infer --weights).")
-@common_options
-def command(csv_path, meta, timecode_rate, out_weights, device, seed, progress):
+@common_options(device=False, seed=False)
+def command(csv_path, meta, timecode_rate, out_weights, progress):
     """Turn a Live Link Face CSV into per-frame blendweights in the order of an identity's expressions.
 
     ARKit columns map onto the rig's ARKit-like names (MouthSmileLeft -> mouthSmile_L; JawLeft -> jawLeft; an

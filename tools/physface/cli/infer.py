@@ -61,10 +61,10 @@ log = logging.getLogger("physface.infer")
               help="The identity's capture/mandible.npz: the bone mesh in anim.usdc, moved by the model's jaw.")
 @click.option("--out-dir", required=True, type=OUT_DIR, help="Output folder.")
 @click.option("--threads", type=click.IntRange(min=1), default=1, show_default=True, help="Torch CPU threads.")
-@common_options
+@common_options(seed=False)
 def command(model, model_meta, model_bases, identity, hexmesh, embedding, meta, mapping, mapping_meta, expressions,
             style, weights, weights_key, frames, reference, ipc, friction, paralysis, osteotomy_scale, jaw_close_deg,
-            allow_unconverged, config_json, fps, mandible, out_dir, threads, device, seed, progress):  # fmt: skip
+            allow_unconverged, config_json, fps, mandible, out_dir, threads, device, progress):  # fmt: skip
     """Animate an identity with a trained model: its geometry, a (blended) style, any blendweight sequence.
 
     Writes anim.npz (with --ipc the contact-aware result; anim_noipc.npz beside it), an OBJ sequence,

@@ -25,8 +25,8 @@ log = logging.getLogger("physface.infer")
               help="Lip vertices closer than this count as touching (friction sliding).")  # fmt: skip
 @click.option("--out-json", required=True, type=OUT_FILE, help="Output summary.json.")
 @click.option("--out-md", required=True, type=OUT_FILE, help="Output summary.md.")
-@common_options
-def command(identities, infer_dir, meta, mandible, test, contact_mm, out_json, out_md, device, seed, progress):
+@common_options(device=False, seed=False)
+def command(identities, infer_dir, meta, mandible, test, contact_mm, out_json, out_md, progress):
     """Summarize the infer runs of every identity: lip intersections with and without IPC (and in the capture),
     time per frame, the vertex-error change from IPC, lip sliding with vs. without friction, the paralysed vs.
     healthy side, and how the chin follows an osteotomy.

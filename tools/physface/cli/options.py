@@ -83,27 +83,26 @@ def check_per_identity(identities, **lists) -> None:
                                      param_hint="--" + key.replace("_", "-"))  # fmt: skip
 
 
-def common_options(func):
-    """Add ``-v/-q``, ``--device``, ``--seed``, ``--no-progress``, commit the command's outputs together
-    (:func:`physface.io.outputs_together`), turn :class:`InputError` into one sentence and exit 1, and any other
-    exception into its traceback and exit :data:`INTERNAL_ERROR`.
+def common_options(func=None, *, device: bool = True, seed: bool = True):
+    """Add ``-v/-q``, ``--no-progress`` and, where the command uses them, ``--device`` and ``--seed``; commit the
+    command's outputs together (:func:`physface.io.outputs_together`), turn :class:`InputError` into one sentence
+    and exit 1, and any other exception into its traceback and exit :data:`INTERNAL_ERROR`.
 
-    The wrapped command receives ``device`` (str), ``seed`` (int) and ``progress`` (bool) keyword arguments.
+    The wrapped command receives ``progress`` (bool) and, when enabled, ``device`` (str) and ``seed`` (int)
+    keyword arguments. Use as ``@common_options`` or ``@common_options(device=False, seed=False)``.
     """
+    if func is None:
+        return functools.partial(common_options, device=device, seed=seed)
 
-    @click.option("-v", "--verbose", count=True, help="More log output (repeatable).")
-    @click.option("-q", "--quiet", count=True, help="Less log output (repeatable).")
-    @click.option("--device", default="cpu", show_default=True, help="Torch device: cpu or cuda[:i].")
-    @click.option("--seed", default=0, show_default=True, type=int, help="Random seed.")
-    @click.option("--no-progress", is_flag=True, help="Hide progress bars (they hide themselves off a terminal).")
     @functools.wraps(func)
-    def wrapper(*args, verbose, quiet, device, seed, no_progress, **kwargs):
+    def wrapper(*args, verbose, quiet, no_progress, **kwargs):
         _setup_logging(verbose, quiet)
-        check_device(device)
+        if device:
+            check_device(kwargs["device"])
         progress = not no_progress and sys.stderr.isatty()
         try:
             with outputs_together():  # a stage's outputs appear together or not at all
-                return func(*args, device=device, seed=seed, progress=progress, **kwargs)
+                return func(*args, progress=progress, **kwargs)
         except InputError as exc:
             raise click.ClickException(str(exc)) from exc
         except (click.ClickException, click.Abort, click.exceptions.Exit):
@@ -115,6 +114,17 @@ def common_options(func):
             click.echo(f"physface: internal error (exit {INTERNAL_ERROR}); the traceback above says where", err=True)
             sys.exit(INTERNAL_ERROR)
 
+    options = [click.option("-v", "--verbose", count=True, help="More log output (repeatable)."),
+               click.option("-q", "--quiet", count=True, help="Less log output (repeatable).")]  # fmt: skip
+    if device:
+        options.append(click.option("--device", default="cpu", show_default=True,
+                                    help="Torch device: cpu or cuda[:i]."))  # fmt: skip
+    if seed:
+        options.append(click.option("--seed", default=0, show_default=True, type=int, help="Random seed."))
+    options.append(click.option("--no-progress", is_flag=True,
+                                help="Hide progress bars (they hide themselves off a terminal)."))  # fmt: skip
+    for option in reversed(options):
+        wrapper = option(wrapper)
     return wrapper
 
 

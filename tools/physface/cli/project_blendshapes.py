@@ -29,8 +29,8 @@ log = logging.getLogger("physface.project_blendshapes")
 @click.option("--out-weights", required=True, type=OUT_FILE, help="Output weights.npz.")
 @click.option("--out-report", type=OUT_FILE, default=None, help="Optional report.json.")
 @click.option("--config", "config_json", default=None, help="ProjectConfig fields as a JSON object.")
-@common_options
-def command(face, expressions, train, test, meta, out_weights, out_report, config_json, device, seed, progress):
+@common_options(device=False, seed=False)
+def command(face, expressions, train, test, meta, out_weights, out_report, config_json, progress):
     """Project every train and test frame onto the identity's K static expressions (paper section 4.1).
 
     Per frame, the blendweights in [0, 1] that best reproduce the frame's face vertices from the neutral plus

@@ -28,9 +28,8 @@ log = logging.getLogger("physface.video")
               help="Frame rate of the video.")
 @click.option("--panel-px", type=click.IntRange(min=64), default=320, show_default=True, help="Pixels per panel.")
 @click.option("--out", required=True, type=OUT_FILE, help="Output video.mp4.")
-@common_options
-def command(anim, anim_noipc, reference, expressions, weights, weights_key, meta, fps, panel_px, out, device, seed,
-            progress):  # fmt: skip
+@common_options(device=False, seed=False)
+def command(anim, anim_noipc, reference, expressions, weights, weights_key, meta, fps, panel_px, out, progress):
     """Render an infer run as an MP4: capture | linear rig | model | model + IPC from one fixed camera, the rig and
     model panels coloured by their per-vertex distance to the capture with one scale (and its bar), and the same
     panels in close-up on the lips below. Panels without their input are left out. A sidecar <out>.json gives

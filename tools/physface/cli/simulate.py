@@ -45,8 +45,8 @@ log = logging.getLogger("physface.simulate")
 @click.option("--out", required=True, type=OUT_FILE, help="Output sim.npz.")
 @click.option("--config", "config_json", default=None, help="Simulator settings (SimConfig fields) as JSON.")
 @click.option("--batch", type=int, default=16, show_default=True, help="Frames solved together.")
-@common_options
-def command(hexmesh, embedding, actuation, jaw, fixed, ipc_lips, contact_json, out, config_json, batch, device, seed,
+@common_options(seed=False)
+def command(hexmesh, embedding, actuation, jaw, fixed, ipc_lips, contact_json, out, config_json, batch, device,
             progress):  # fmt: skip
     """Solve the quasi-static equilibrium of every frame of an actuation sequence.
 

@@ -26,8 +26,8 @@ log = logging.getLogger("physface.synth")
     type=OUT_DIR,
     help="Ground-truth folder (results/{identity}/truth): read by evaluation only.",
 )
-@common_options
-def command(identity, config_json, out_capture, out_truth, device, seed, progress):
+@common_options(device=False, seed=False)
+def command(identity, config_json, out_capture, out_truth, progress):
     """Generate one synthetic identity: neutral meshes, K expressions and performances, simulated.
 
     The identity is a smooth deformation of a procedural template; its expressions are simulated with the

@@ -31,7 +31,7 @@ from .options import COUNT, IN_FILE, OUT_FILE, common_options, config_option
 @click.option("--max-cells", type=COUNT, default=None, help="Cell budget of the bounding-box lattice [default: 2e6].")
 @click.option("--shell-depth-mm", type=float, default=None, help="Limit tissue to this depth under the skin [mm].")
 @click.option("--config", "config_json", default=None, help="VoxelizeConfig fields as a JSON object.")
-@common_options
+@common_options(device=False, seed=False)
 def command(
     face,
     skull,
@@ -46,8 +46,6 @@ def command(
     max_cells,
     shell_depth_mm,
     config_json,
-    device,
-    seed,
     progress,
 ):
     """Voxelize the soft tissue between the face and the bones into a hex lattice and embed the surfaces.
