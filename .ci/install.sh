@@ -18,6 +18,12 @@ if ! $py -c "import sksparse.cholmod" 2>/dev/null; then
   fi
 fi
 if [ "$extra" = test ]; then
+  # the report test opens the Snakemake report in headless Chromium (it skips that step without it)
+  if ! command -v chromium >/dev/null && [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
+    (apt-get install -y -q chromium >/dev/null 2>&1 ||
+      { apt-get update -q >/dev/null 2>&1 && apt-get install -y -q chromium >/dev/null 2>&1; }) ||
+      echo "install: chromium not installed; the report test will not open the page in a browser"
+  fi
   $py -m pip install -q -e ".[test]"
 else
   $py -m pip install -q -e .

@@ -181,3 +181,31 @@ def test_training_logs_and_a_rerun_has_nothing_to_do(run):
                            str(ROOT / "tests/e2e/config.yaml"), "--directory", str(run), "-n", "all", "table1"],
                           capture_output=True, text=True)  # fmt: skip
     assert "Nothing to be done" in proc.stdout + proc.stderr
+
+
+def test_the_snakemake_report_holds_table1_and_the_videos_and_opens_in_a_browser(run, tmp_path):
+    """`snakemake --report report.html` on the finished DAG: the categories of the results, Table 1's CSV and
+    every infer run's MP4 embedded; headless Chromium (Debian's chromium) renders the page and lists them."""
+    import re
+
+    report = run / "report.html"
+    cmd = [SNAKEMAKE, "--snakefile", str(ROOT / "Snakefile"), "--configfile", str(ROOT / "tests/e2e/config.yaml"),
+           "--directory", str(run), "--report", str(report)]  # fmt: skip
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    html = report.read_text()
+    videos = re.findall(r'"mime_type": "video/mp4", "job_properties": \{"rule": "video", "wildcards": "([^"]+)"', html)
+    assert len(videos) == 3 * 8 and "identity=id1, task=press" in videos  # 3 identities x 8 infer tasks
+    assert html.count('"mime_type": "text/csv"') >= 3  # Table 1 (main, table1) and the infer summary at least
+    assert "data:video/mp4;" in html
+    chromium = shutil.which("chromium") or shutil.which("chromium-browser")
+    if chromium is None:
+        pytest.skip("chromium is not installed (apt-get install chromium): the page was not opened in a browser")
+    flags = ["--headless", "--no-sandbox", "--disable-gpu", "--virtual-time-budget=8000", "--window-size=1280,900"]
+    shot = tmp_path / "report.png"
+    subprocess.run([chromium, *flags, f"--screenshot={shot}", report.as_uri()], capture_output=True, timeout=180)
+    assert shot.is_file() and shot.stat().st_size > 20000
+    dom = subprocess.run([chromium, *flags, "--dump-dom", report.as_uri()], capture_output=True, text=True,
+                         timeout=180).stdout  # fmt: skip
+    for category in ("Table 1", "Videos", "Inference", "Training curves", "Identities"):
+        assert category in dom, category

@@ -63,3 +63,23 @@ def test_chin_following_the_scaled_bone_keeps_its_distance():
     assert abs(e["bone_shift_mm"] - np.linalg.norm((scale - 1) * (closest - about), axis=1).mean()) < 1e-9
     stay = osteotomy_effect(ref, ref, jaw, jaw, (V, F), scale, about, chin, chin_mm=5.0)
     assert stay["follow_ratio"] == 0.0 and abs(stay["distance_change_mm"] - 2.0) < 1e-9  # top face rose 0.2*10
+
+
+def test_the_summary_table_has_a_row_per_identity_and_task_with_the_whole_face_counts():
+    import csv
+    import io
+
+    from physface.effects import SUMMARY_COLUMNS, summary_csv
+
+    run = lambda n, s: {"frames": 10, "intersecting_frames": n, "seconds_per_frame": s,  # noqa: E731
+                        "intersecting_regions": {"lips": 0, "skin": n, "lips_skin": 0}}  # fmt: skip
+    summary = {"id0": {"capture_intersecting_frames": 2,
+                       "reconstruct": {"noipc": run(3, 0.5), "ipc": {**run(0, 1.5), "min_distance_mm": 0.1,
+                                                                     "unconverged_frames": 0}},
+                       "press": {"noipc": run(7, 0.4), "ipc": run(0, 2.0)}}}  # fmt: skip
+    rows = list(csv.DictReader(io.StringIO(summary_csv(summary))))
+    assert [(r["identity"], r["task"]) for r in rows] == [("id0", "reconstruct"), ("id0", "press")]
+    assert list(rows[0]) == list(SUMMARY_COLUMNS)
+    assert rows[0]["capture_intersecting_frames"] == "2" and rows[1]["capture_intersecting_frames"] == ""
+    assert rows[1]["noipc_intersecting_frames"] == "7" and rows[1]["noipc_skin"] == "7" and rows[1]["ipc_skin"] == "0"
+    assert float(rows[0]["ipc_seconds_per_frame"]) == 1.5 and rows[0]["ipc_min_distance_mm"] == "0.1"

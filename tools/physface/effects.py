@@ -189,6 +189,42 @@ def summarize_identity(infer_dir, lip_mask: np.ndarray, mandible: tuple[np.ndarr
     return out
 
 
+SUMMARY_COLUMNS = ("identity", "task", "frames", "capture_intersecting_frames", "noipc_intersecting_frames",
+                   "ipc_intersecting_frames", "noipc_lips", "noipc_skin", "noipc_lips_skin", "ipc_lips", "ipc_skin",
+                   "ipc_lips_skin", "noipc_seconds_per_frame", "ipc_seconds_per_frame", "noipc_error_mm",
+                   "ipc_error_mm", "ipc_min_distance_mm", "ipc_unconverged_frames")  # fmt: skip
+
+
+def summary_rows(summary: dict) -> list[dict]:
+    """One row (:data:`SUMMARY_COLUMNS`) per identity and infer task of :func:`summarize_identity` results."""
+    rows = []
+    for name, s in summary.items():
+        for task in TASKS:
+            if task not in s:
+                continue
+            r = {"identity": name, "task": task, "frames": s[task].get("noipc", {}).get("frames")}
+            if task == "reconstruct":
+                r["capture_intersecting_frames"] = s.get("capture_intersecting_frames")
+            for run in ("noipc", "ipc"):
+                d = s[task].get(run, {})
+                r[f"{run}_intersecting_frames"] = d.get("intersecting_frames")
+                for k in ("lips", "skin", "lips_skin"):
+                    r[f"{run}_{k}"] = d.get("intersecting_regions", {}).get(k)
+                r[f"{run}_seconds_per_frame"] = d.get("seconds_per_frame")
+                r[f"{run}_error_mm"] = d.get("error_mm")
+            r["ipc_min_distance_mm"] = s[task].get("ipc", {}).get("min_distance_mm")
+            r["ipc_unconverged_frames"] = s[task].get("ipc", {}).get("unconverged_frames")
+            rows.append(r)
+    return rows
+
+
+def summary_csv(summary: dict) -> str:
+    """:func:`summary_rows` as CSV text (empty fields where a run lacks the figure)."""
+    fmt = lambda v: "" if v is None else (f"{v:.6g}" if isinstance(v, float) else str(v))  # noqa: E731
+    return ",".join(SUMMARY_COLUMNS) + "\n" + "".join(
+        ",".join(fmt(r.get(c)) for c in SUMMARY_COLUMNS) + "\n" for r in summary_rows(summary))
+
+
 def summary_markdown(summary: dict) -> str:
     """Two markdown tables of :func:`summarize_identity` results per identity: contact, then the effects."""
 

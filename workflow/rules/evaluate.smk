@@ -39,13 +39,33 @@ rule evaluate:
         ),
         weights=[identity_inputs(i)["weights"] for i in TRAIN_IDENTITIES],
     output:
-        table="results/all/evaluate/{table}/table1.csv",
+        table=report(
+            "results/all/evaluate/{table}/table1.csv",
+            caption="../report/table1.rst",
+            category="Table 1",
+            subcategory="{table}",
+        ),
         markdown="results/all/evaluate/{table}/table1.md",
         errors="results/all/evaluate/{table}/errors.npz",
-        scatter="results/all/evaluate/{table}/scatter.png",
-        tsne="results/all/evaluate/{table}/tsne.png",
+        scatter=report(
+            "results/all/evaluate/{table}/scatter.png",
+            caption="../report/scatter.rst",
+            category="Table 1",
+            subcategory="{table}",
+        ),
+        tsne=report(
+            "results/all/evaluate/{table}/tsne.png",
+            caption="../report/tsne.rst",
+            category="Table 1",
+            subcategory="{table}",
+        ),
         scores="results/all/evaluate/{table}/disentanglement.json",
-        cross="results/all/evaluate/{table}/cross_identity.csv",
+        cross=report(
+            "results/all/evaluate/{table}/cross_identity.csv",
+            caption="../report/cross.rst",
+            category="Table 1",
+            subcategory="{table}",
+        ),
     log:
         "logs/evaluate/{table}.log",
     benchmark:

@@ -40,7 +40,13 @@ rule video:
     input:
         unpack(video_inputs),
     output:
-        video="results/{identity}/infer/{task}/video.mp4",
+        video=report(
+            "results/{identity}/infer/{task}/video.mp4",
+            caption="../report/video.rst",
+            category="Videos",
+            subcategory="{identity}",
+            labels={"identity": "{identity}", "task": "{task}"},
+        ),
         info="results/{identity}/infer/{task}/video.mp4.json",
     log:
         "logs/video/{identity}/{task}.log",
@@ -75,6 +81,11 @@ rule infer_summary:
     output:
         json="results/all/infer/summary.json",
         md="results/all/infer/summary.md",
+        csv=report(
+            "results/all/infer/summary.csv",
+            caption="../report/summary.rst",
+            category="Inference",
+        ),
     log:
         "logs/infer/summary.log",
     benchmark:
@@ -89,4 +100,5 @@ rule infer_summary:
             )
         ),
     shell:
-        "physface infer-summary {params.args} --out-json {output.json} --out-md {output.md} --no-progress 2> {log}"
+        "physface infer-summary {params.args} --out-json {output.json} --out-md {output.md} --out-csv {output.csv}"
+        " --no-progress 2> {log}"

@@ -13,7 +13,12 @@ rule synth:
         expressions="results/{identity}/capture/expressions.npz",
         train="results/{identity}/capture/train.npz",
         test="results/{identity}/capture/test.npz",
-        contact_sheet="results/{identity}/capture/contact_sheet.png",
+        contact_sheet=report(
+            "results/{identity}/capture/contact_sheet.png",
+            caption="../report/contact_sheet.rst",
+            category="Identities",
+            labels={"identity": "{identity}"},
+        ),
         truth=directory("results/{identity}/truth"),
     log:
         "logs/synth/{identity}.log",

@@ -42,7 +42,12 @@ rule train_actuation:
         model="results/all/train_actuation/{model}/model.pt",
         meta="results/all/train_actuation/{model}/model.json",
         log_json="results/all/train_actuation/{model}/train_log.json",
-        curve="results/all/train_actuation/{model}/train_curve.png",
+        curve=report(
+            "results/all/train_actuation/{model}/train_curve.png",
+            caption="../report/curve.rst",
+            category="Training curves",
+            labels={"model": "{model}"},
+        ),
         bases="results/all/train_actuation/{model}/bases.npz",
     log:
         "logs/train_actuation/{model}.log",

@@ -25,8 +25,9 @@ log = logging.getLogger("physface.infer")
               help="Lip vertices closer than this count as touching (friction sliding).")  # fmt: skip
 @click.option("--out-json", required=True, type=OUT_FILE, help="Output summary.json.")
 @click.option("--out-md", required=True, type=OUT_FILE, help="Output summary.md.")
+@click.option("--out-csv", type=OUT_FILE, default=None, help="Output summary.csv (one row per identity and task).")
 @common_options(device=False, seed=False)
-def command(identities, infer_dir, meta, mandible, test, contact_mm, out_json, out_md, progress):
+def command(identities, infer_dir, meta, mandible, test, contact_mm, out_json, out_md, out_csv, progress):
     """Summarize the infer runs of every identity: lip intersections with and without IPC (and in the capture),
     time per frame, the vertex-error change from IPC, lip sliding with vs. without friction, the paralysed vs.
     healthy side, and how the chin follows an osteotomy.
@@ -38,7 +39,7 @@ def command(identities, infer_dir, meta, mandible, test, contact_mm, out_json, o
             --mandible results/id0/capture/mandible.npz --test results/id0/capture/test.npz \\
             --out-json results/all/infer/summary.json --out-md results/all/infer/summary.md
     """
-    from ..effects import summarize_identity, summary_markdown
+    from ..effects import summarize_identity, summary_csv, summary_markdown
     from ..io import InputError, atomic_path, load_npz
 
     optional = {"test": test} if test else {}
@@ -59,3 +60,6 @@ def command(identities, infer_dir, meta, mandible, test, contact_mm, out_json, o
         tmp.write_text(json.dumps(summary, indent=2, default=lambda v: np.asarray(v).tolist()))
     with atomic_path(out_md, suffix=".md") as tmp:
         tmp.write_text(summary_markdown(summary))
+    if out_csv is not None:
+        with atomic_path(out_csv, suffix=".csv") as tmp:
+            tmp.write_text(summary_csv(summary))
