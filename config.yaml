@@ -2,6 +2,7 @@
 # workflow/schemas/config.schema.yaml (unknown keys are refused).
 
 seed: 0                           # seed of the learned stages (mapping, training, evaluation)
+device: cpu                       # torch device of the learned stages (cuda: their jobs request a GPU)
 
 experiments:
   variants: [CSWL]                # models trained and evaluated by `snakemake` (rule all)

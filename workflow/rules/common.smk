@@ -48,6 +48,10 @@ os.environ["PATH"] = (
 )
 os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
 
+# the learned stages' torch device; on cuda their jobs ask for a GPU (resources: gpu)
+DEVICE = config.get("device", "cpu")
+GPUS = 1 if DEVICE.startswith("cuda") else 0
+
 TRAIN_IDENTITIES = list(config["synth"]["identities"]["train"])
 HELDOUT_IDENTITIES = list(config["synth"]["identities"]["heldout"])
 IDENTITIES = TRAIN_IDENTITIES + HELDOUT_IDENTITIES

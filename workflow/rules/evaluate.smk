@@ -23,12 +23,14 @@ rule evaluate_model:
     resources:
         mem_mb=6000,
         runtime=60,
+        gpu=GPUS,
     params:
+        device=DEVICE,
         args=lambda wildcards, input: evaluate_args(input, wildcards.model),
         out_dir=lambda wildcards, output: os.path.dirname(output.npz),
     shell:
         "physface evaluate-model {params.args} --model {input.models[0]} --model-meta {input.model_metas[0]}"
-        " --name {wildcards.model} --threads {threads} --out-dir {params.out_dir}"
+        " --name {wildcards.model} --threads {threads} --device {params.device} --out-dir {params.out_dir}"
         " --no-progress 2> {log}"
 
 
@@ -72,6 +74,7 @@ rule evaluate:
         "benchmarks/evaluate/{table}.tsv"
     conda:
         "../envs/physface.yaml"
+    threads: 1
     resources:
         mem_mb=4000,
         runtime=30,

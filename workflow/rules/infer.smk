@@ -27,13 +27,15 @@ rule infer:
     resources:
         mem_mb=4000,
         runtime=60,
+        gpu=GPUS,
     params:
+        device=DEVICE,
         args=lambda wildcards, input: infer_args(wildcards, input),
         config=stage_json("infer"),
         out_dir=lambda wildcards, output: os.path.dirname(output.anim),
     shell:
         "physface infer {params.args} --config '{params.config}'"
-        " --threads {threads} --out-dir {params.out_dir} --no-progress 2> {log}"
+        " --threads {threads} --device {params.device} --out-dir {params.out_dir} --no-progress 2> {log}"
 
 
 rule video:
@@ -54,6 +56,7 @@ rule video:
         "benchmarks/video/{identity}/{task}.tsv"
     conda:
         "../envs/physface.yaml"
+    threads: 1
     resources:
         mem_mb=2000,
         runtime=30,
@@ -92,6 +95,10 @@ rule infer_summary:
         "benchmarks/infer/summary.tsv"
     conda:
         "../envs/physface.yaml"
+    threads: 1
+    resources:
+        mem_mb=2000,
+        runtime=10,
     params:
         args=lambda wildcards, input: " ".join(
             f"--identity {i} --infer-dir results/{i}/infer --meta {m} --mandible {b} --test {t}"

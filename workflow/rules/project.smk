@@ -20,6 +20,7 @@ rule project_blendshapes:
         "benchmarks/project_blendshapes/{identity}.tsv"
     conda:
         "../envs/physface.yaml"
+    threads: 1
     resources:
         mem_mb=2000,
         runtime=10,
@@ -51,10 +52,12 @@ rule pretrain_mapping:
     resources:
         mem_mb=2000,
         runtime=20,
+        gpu=GPUS,
     params:
+        device=DEVICE,
         config=stage_json("pretrain_mapping"),
         seed=config["seed"],
     shell:
         "physface pretrain-mapping --face {input.face} --skull {input.skull} --mandible {input.mandible}"
-        " --template {input.template} --config '{params.config}' --seed {params.seed}"
+        " --template {input.template} --config '{params.config}' --seed {params.seed} --device {params.device}"
         " --out-model {output.model} --out-meta {output.meta} --out-report {output.report} --no-progress 2> {log}"

@@ -26,6 +26,7 @@ rule synth:
         "benchmarks/synth/{identity}.tsv"
     conda:
         "../envs/physface.yaml"
+    threads: 1
     resources:
         mem_mb=4000,
         runtime=30,

@@ -23,6 +23,7 @@ rule fit_lattice:
         "benchmarks/fit_lattice/{identity}.tsv"
     conda:
         "../envs/physface.yaml"
+    threads: 1
     resources:
         mem_mb=3000,
         runtime=20,
@@ -31,7 +32,7 @@ rule fit_lattice:
         mu=config["simulate"]["mu"],
     shell:
         "physface fit-lattice --hexmesh {input.hexmesh} --embedding {input.embedding} --capture {input.capture}"
-        " --config '{params.config}' --mu {params.mu} --threads 1 --out {output.fit}"
+        " --config '{params.config}' --mu {params.mu} --threads {threads} --out {output.fit}"
         " --out-report {output.report} --no-progress 2> {log}"
 
 
@@ -59,7 +60,9 @@ rule train_actuation:
     resources:
         mem_mb=8000,
         runtime=120,
+        gpu=GPUS,
     params:
+        device=DEVICE,
         config=lambda wildcards: train_json(wildcards.model),
         identities=lambda wildcards, input: per_identity_args(
             input, model_identities(wildcards.model), TRAIN_INPUTS
@@ -70,7 +73,7 @@ rule train_actuation:
         seed=lambda wildcards: model_seed(wildcards.model)[1],
     shell:
         "physface train-actuation {params.identities} --config '{params.config}' --seed {params.seed}"
-        " --threads {threads} --out-model {output.model} --out-meta {output.meta} --out-log {output.log_json}"
+        " --threads {threads} --device {params.device} --out-model {output.model} --out-meta {output.meta} --out-log {output.log_json}"
         " --out-curve {output.curve} --out-bases {output.bases}"
         " --checkpoint {params.checkpoint} --no-progress 2> {log}"
 
@@ -102,7 +105,9 @@ rule finetune_contact:
     resources:
         mem_mb=8000,
         runtime=120,
+        gpu=GPUS,
     params:
+        device=DEVICE,
         config=lambda wildcards: finetune_json(wildcards.model),
         identities=lambda wildcards, input: per_identity_args(
             input, model_identities(wildcards.model), TRAIN_INPUTS
@@ -113,7 +118,7 @@ rule finetune_contact:
         seed=lambda wildcards: model_seed(wildcards.model)[1],
     shell:
         "physface train-actuation {params.identities} --config '{params.config}' --seed {params.seed}"
-        " --threads {threads} --init-model {input.init_model} --init-meta {input.init_meta}"
+        " --threads {threads} --device {params.device} --init-model {input.init_model} --init-meta {input.init_meta}"
         " --out-model {output.model} --out-meta {output.meta} --out-log {output.log_json}"
         " --out-curve {output.curve} --out-bases {output.bases}"
         " --checkpoint {params.checkpoint} --no-progress 2> {log}"

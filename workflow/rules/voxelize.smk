@@ -19,6 +19,7 @@ rule voxelize:
         "benchmarks/voxelize/{identity}.tsv"
     conda:
         "../envs/physface.yaml"
+    threads: 1
     resources:
         mem_mb=4000,
         runtime=20,

@@ -420,6 +420,14 @@ properties:
     description: Seed of the learned stages (mapping pretraining, actuation training, evaluation).
     type: integer
     default: 0
+  device:
+    description: >-
+      Torch device of the learned stages (pretrain_mapping, train_actuation, finetune_contact, evaluate_model,
+      infer) - cpu or cuda[:i]; with cuda their jobs request a GPU (resource gpu=1, what Snakemake's SLURM
+      executor turns into a GPU request).
+    type: string
+    pattern: "^(cpu|cuda(:[0-9]+)?)$"
+    default: cpu
   experiments:
     description: Which trained models the DAG builds.
     type: object

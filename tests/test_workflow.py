@@ -1,0 +1,68 @@
+"""The workflow's cluster set-up: every rule declares its threads and resources, and the SLURM profile turns a
+CUDA config into GPU requests for the learned stages (a dry run through Snakemake's SLURM executor)."""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+import re
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+SNAKEMAKE = shutil.which("snakemake", path=os.path.dirname(sys.executable)) or shutil.which("snakemake")
+LEARNED = {"pretrain_mapping", "train_actuation", "finetune_contact", "evaluate_model", "infer"}
+
+
+def _rules():
+    """rule name -> its text, over the workflow's rule files."""
+    out = {}
+    for path in sorted((ROOT / "workflow/rules").glob("*.smk")):
+        text = path.read_text()
+        for m in re.finditer(r"(?m)^rule (\w+):\n(.*?)(?=^rule |\Z)", text, re.S):
+            out[m.group(1)] = m.group(2)
+    return out
+
+
+def test_every_rule_declares_threads_memory_and_runtime():
+    rules = _rules()
+    assert {"synth", "voxelize", "train_actuation", "infer", "video", "evaluate"} <= set(rules)
+    for name, body in rules.items():
+        assert re.search(r"(?m)^    threads: \d+", body), name
+        assert "mem_mb=" in body and "runtime=" in body, name
+    for name in LEARNED:
+        assert "gpu=GPUS" in rules[name] and "--device {params.device}" in rules[name], name
+
+
+@pytest.mark.parametrize("device", ["cpu", "cuda"])
+def test_the_slurm_profile_requests_what_each_job_declares(tmp_path, device):
+    if SNAKEMAKE is None:
+        pytest.skip("snakemake is not installed")
+    if importlib.util.find_spec("snakemake_executor_plugin_slurm") is None:
+        pytest.skip("the SLURM executor plugin is not installed (pip install physface[slurm])")
+    cmd = [SNAKEMAKE, "-n", "--snakefile", str(ROOT / "Snakefile"), "--configfile", str(ROOT / "tests/e2e/config.yaml"),
+           "--directory", str(tmp_path), "--workflow-profile", str(ROOT / "workflow/profiles/slurm"),
+           "--config", f"device={device}", "--", "all"]  # fmt: skip
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    jobs = re.findall(r"rule (\w+):\n(.*?)(?=\n\n|\Z)", proc.stdout, re.S)
+    assert jobs
+    gpus = 1 if device == "cuda" else 0
+    seen = set()
+    for rule, body in jobs:
+        res = re.search(r"resources: (.*)", body)
+        if rule == "all" or res is None:
+            continue
+        seen.add(rule)
+        values = dict(kv.split("=", 1) for kv in res.group(1).split(", "))
+        assert int(values["mem_mb"]) >= 2000 and int(values["runtime"]) >= 10, (rule, values)
+        if rule in LEARNED:
+            assert values["gpu"] == str(gpus), (rule, values)
+            assert f"--device {device}" in body, rule
+        if rule == "train_actuation":
+            assert values["mem_mb"] == "8000" and values["runtime"] == "120"
+    assert {"synth", "train_actuation", "infer", "video"} <= seen
