@@ -22,7 +22,9 @@ SNAKEMAKE = shutil.which("snakemake", path=os.path.dirname(sys.executable)) or s
 def run(tmp_path_factory):
     if SNAKEMAKE is None:
         pytest.skip("snakemake is not installed")
-    work = tmp_path_factory.mktemp("dag")
+    # PHYSFACE_E2E_DIR: run (or finish) the DAG in that folder instead, e.g. to rerun the checks on a finished one
+    given = os.environ.get("PHYSFACE_E2E_DIR")
+    work = Path(given) if given else tmp_path_factory.mktemp("dag")
     cmd = [SNAKEMAKE, "--snakefile", str(ROOT / "Snakefile"), "--configfile", str(ROOT / "tests/e2e/config.yaml"),
            "--directory", str(work), "--cores", "2", "all", "table1"]  # fmt: skip
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=1500)
@@ -88,7 +90,7 @@ def test_table1_has_every_variant_and_the_rig(run):
 def test_cross_identity_errors_for_every_multi_identity_model(run):
     rows = list(csv.DictReader(open(run / "results/all/evaluate/table1/cross_identity.csv")))
     got = {(r["model"], r["task"], r["target"], r["source"]) for r in rows}
-    multi = ("N", "CSWL")  # experiments.cross_identity
+    multi = ("N", "CSWL", "N-seed1", "CSWL-seed1")  # experiments.cross_identity, with both seeds of Table 1
     assert got == {(m, t, "id0", "id1") for m in multi for t in ("transfer", "retarget")}
     for r in rows:
         assert 0 < float(r["error_mm"]) < 20 and r["frames"] == "10"
