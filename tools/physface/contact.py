@@ -301,19 +301,38 @@ class ContactSolver:
             step *= ipctk.compute_collision_free_stepsize(self.mesh, P, P1, narrow_phase_ccd=self.ccd)
             total = E + B
             slope = float((g * d).sum())
-            accepted = False
-            while step > 1e-12:
+            accepted, step0 = False, step
+
+            def trial(step, x=x, dx=dx, R=R):  # the iterate, direction and rotations of this iteration
                 xn = x + step * dx
                 Pn = self.proxy(xn)
                 cn = ipctk.NormalCollisions()
                 cn.build(self.mesh, Pn, cfg.dhat_mm)
                 En, gEn, Fn, Rn = energy(xn, R)
+                return xn, Pn, cn, En, gEn, Fn, Rn
+
+            while step > 1e-12:
+                xn, Pn, cn, En, gEn, Fn, Rn = trial(step)
                 Bn = self._barrier(Pn, kappa, cn, friction, gradient=False)[0]
                 # Armijo, up to the round-off of the total energy (near the solution its decrease is below it)
                 if En + Bn <= total + 1e-4 * step * slope + 1e-12 * abs(total):
                     accepted = True
                     break
                 step *= 0.5
+            if not accepted:
+                # near the solution the energy's decrease drowns in its evaluation error (the polar rotations'
+                # tolerance): accept a step that lowers the gradient norm, the energy within that error
+                step = step0
+                for _ in range(30):
+                    xn, Pn, cn, En, gEn, Fn, Rn = trial(step)
+                    Bn, gBn = self._barrier(Pn, kappa, cn, friction)
+                    res_n = float(np.linalg.norm(gEn + gBn[self.free])) / ref
+                    if res_n <= (1.0 - 1e-4 * step) * res and En + Bn <= total + 1e-9 * abs(total):
+                        accepted = True
+                        log.debug("contact: iteration %d accepted on the gradient norm (%.3g -> %.3g)", it, res,
+                                  res_n)  # fmt: skip
+                        break
+                    step *= 0.5
             if not accepted:  # the caller decides (converged is False): raise, or record the frame as unconverged
                 log.info("contact: line search stalled at iteration %d (residual %.3g > rtol %.3g)", it, res,
                          cfg.rtol)  # fmt: skip
