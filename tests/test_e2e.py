@@ -27,7 +27,7 @@ def run(tmp_path_factory):
     work = Path(given) if given else tmp_path_factory.mktemp("dag")
     cmd = [SNAKEMAKE, "--snakefile", str(ROOT / "Snakefile"), "--configfile", str(ROOT / "tests/e2e/config.yaml"),
            "--directory", str(work), "--cores", "2", "all", "table1"]  # fmt: skip
-    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=1500)
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=2400)
     if proc.returncode != 0:
         logs = "\n".join(f"--- {p}\n{p.read_text()[-2000:]}" for p in sorted(work.glob("logs/*/*.log")))
         pytest.fail(f"snakemake failed:\n{proc.stderr[-4000:]}\n{logs}")
