@@ -25,13 +25,13 @@ PHYSFACE = shutil.which("physface", path=os.path.dirname(sys.executable)) or "ph
 TASKS = {"press": ["--jaw-close-deg", "8.0"], "friction": ["--friction", "0.5", "--jaw-close-deg", "8.0"]}
 
 
-def infer_command(root: Path, ident: str, model: str, frames: int, extra: list[str], band: float | None, out: Path):
+def infer_command(exe: str, root: Path, ident: str, model: str, frames: int, extra: list[str], band, out: Path):
     r = root / "results" / ident
     m = root / "results/all/train_actuation" / model
     contact = {"dhat_mm": 0.2, "rtol": 1e-5, **({} if band == "former" else {"band_mm": band})}
     config = {"batch": 8, "contact": contact}
     return [
-        PHYSFACE, "infer", "--model", str(m / "model.pt"), "--model-meta", str(m / "model.json"), "--identity", ident,
+        exe, "infer", "--model", str(m / "model.pt"), "--model-meta", str(m / "model.json"), "--identity", ident,
         "--hexmesh", str(r / "voxelize/hexmesh.npz"), "--embedding", str(r / "voxelize/embedding.npz"),
         "--meta", str(r / "capture/meta.npz"), "--mapping", str(r / "pretrain_mapping/mapping.pt"),
         "--mapping-meta", str(r / "pretrain_mapping/mapping.json"), "--expressions", str(r / "capture/expressions.npz"),
@@ -60,8 +60,7 @@ def whole_surface_hits(anim: Path) -> int:
 @click.option("--frames", default=30, show_default=True)
 @click.option("--out", required=True, type=click.Path(file_okay=False))
 def main(root, identities, bands, model, frames, out, physface_exe):
-    global PHYSFACE
-    PHYSFACE = physface_exe or PHYSFACE
+    exe = physface_exe or PHYSFACE
     root, out = Path(root), Path(out)
     rows = []
     env = {**os.environ, "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
@@ -71,7 +70,7 @@ def main(root, identities, bands, model, frames, out, physface_exe):
                 band = None if b.lower() == "none" else b.lower() if b.lower() == "former" else float(b)
                 folder = out / f"{ident}-{task}-band{b}"
                 t0 = time.perf_counter()
-                subprocess.run(infer_command(root, ident, model, frames, extra, band, folder), check=True, env=env)
+                subprocess.run(infer_command(exe, root, ident, model, frames, extra, band, folder), check=True, env=env)
                 wall = time.perf_counter() - t0
                 rep = json.loads((folder / "report.json").read_text())
                 rows.append({"identity": ident, "task": task, "band_mm": band, "wall_s": round(wall, 1),

@@ -80,9 +80,9 @@ def test_render_video_writes_an_mp4_of_every_frame_and_refuses_mismatched_input(
     vertex count is an error naming its file, and nothing is written."""
     import imageio.v3 as iio
     from click.testing import CliRunner
+    from physface.blendshapes import linear_rig
     from physface.cli import main
     from physface.io import save_npz
-    from physface.video import linear_rig
 
     V, F, frames = _animation(T=6)
     E = np.stack([V + [1.0, 0.0, 0.0], V * 1.1])

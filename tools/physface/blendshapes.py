@@ -184,6 +184,14 @@ def blendshape_basis(neutral: np.ndarray, expressions: np.ndarray) -> np.ndarray
     return (expressions - neutral[None]).reshape(K, 3 * V).T.copy()
 
 
+def linear_rig(neutral: np.ndarray, expressions: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """The linear blendshape rig ``neutral + sum_k w_k (E_k - neutral)``: (T,V,3) [mm] for neutral (V,3),
+    expressions (K,V,3) and weights (T,K)."""
+    neutral = np.asarray(neutral, np.float64)
+    return neutral[None] + np.einsum("tk,kvc->tvc", np.asarray(weights, np.float64),
+                                     np.asarray(expressions, np.float64) - neutral[None])  # fmt: skip
+
+
 def project_frames(
     neutral: np.ndarray,
     expressions: np.ndarray,

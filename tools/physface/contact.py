@@ -81,15 +81,21 @@ class ContactStats:
     """With ``solve(keep_state=True)``: (Equilibrium, barrier Hessian on the proxy) at the result, for the adjoint."""
 
 
+def reindexed(tri: np.ndarray, n_vertices: int) -> tuple[np.ndarray, np.ndarray]:
+    """Triangles (F,3) of a mesh with ``n_vertices`` vertices as a mesh of their own: the triangles reindexed
+    (F,3) int32 and the original vertices they use (Vc,)."""
+    used = np.unique(tri)
+    remap = np.full(n_vertices, -1)
+    remap[used] = np.arange(len(used))
+    return remap[tri].astype(np.int32), used
+
+
 def lip_submesh(faces: np.ndarray, lip_mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The face triangles wholly in the lip mask, reindexed (Fc,3) int32, and the face vertices they use (Vc,)."""
     tri = faces[lip_mask[faces].all(axis=1)]
     if len(tri) == 0:
         raise InputError(None, "the lip mask holds no whole triangle of the face")
-    used = np.unique(tri)
-    remap = np.full(len(lip_mask), -1)
-    remap[used] = np.arange(len(used))
-    return remap[tri].astype(np.int32), used
+    return reindexed(tri, len(lip_mask))
 
 
 def contact_region(face: np.ndarray, lip_mask: np.ndarray, band_mm: float | None) -> np.ndarray:
@@ -106,13 +112,11 @@ def contact_region(face: np.ndarray, lip_mask: np.ndarray, band_mm: float | None
     return d <= band_mm + 1e-9
 
 
-def lip_proxy(W_face: sp.spmatrix, faces: np.ndarray, lip_mask: np.ndarray, band_mm: float | None = 0.0,
-              rest: np.ndarray | None = None):  # fmt: skip
+def lip_proxy(W_face: sp.spmatrix, faces: np.ndarray, lip_mask: np.ndarray, band_mm: float | None,
+              rest: np.ndarray):  # fmt: skip
     """Collision proxy of the lips: the rows of the face embedding of the submesh of the lip mask grown by
-    ``band_mm`` on the rest face ``rest`` (V,3) (needed unless the band is 0), its triangles and vertices."""
+    ``band_mm`` on the rest face ``rest`` (V,3), its triangles and vertices."""
     if band_mm != 0.0:
-        if rest is None:
-            raise ValueError("a contact band needs the rest face")
         lip_mask = contact_region(rest, lip_mask, band_mm)
     tri, used = lip_submesh(faces, lip_mask)
     return sp.csr_matrix(W_face)[used], tri, used
@@ -129,13 +133,9 @@ def surface_intersections(faces_seq: np.ndarray, tri: np.ndarray, lip_mask: np.n
     T = len(faces_seq)
 
     def checker(sub_tri):
-        sub_tri = np.asarray(sub_tri)
         if len(sub_tri) == 0:
             return lambda f: False
-        used = np.unique(sub_tri)
-        remap = np.full(faces_seq.shape[1], -1)
-        remap[used] = np.arange(len(used))
-        t = remap[sub_tri].astype(np.int32)
+        t, used = reindexed(np.asarray(sub_tri), faces_seq.shape[1])
         mesh = ipctk.CollisionMesh(np.asfortranarray(faces_seq[0][used]), np.asfortranarray(ipctk.edges(t)),
                                    np.asfortranarray(t))  # fmt: skip
         return lambda f: bool(ipctk.has_intersections(mesh, np.asfortranarray(f[used])))

@@ -15,6 +15,7 @@ from dataclasses import replace
 import numpy as np
 import torch
 
+from .blendshapes import linear_rig
 from .train import IdentityData, Trainer
 
 log = logging.getLogger("physface.evaluate")
@@ -148,7 +149,7 @@ def cross_identity(trainer: Trainer, trained_on: list[str], identities: dict, tr
                     row["error_mm"] = float(vertex_errors(reconstruct(trainer, k, b), gt).mean())
                     if target in rigs:
                         neutral, expr = rigs[target]
-                        rig = neutral[None] + np.einsum("tk,kvc->tvc", b, expr - neutral[None])
+                        rig = linear_rig(neutral, expr, b)
                         row["rig_error_mm"] = float(vertex_errors(rig, gt).mean())
                 rows.append(row)
     return rows

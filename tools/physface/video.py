@@ -21,14 +21,6 @@ log = logging.getLogger("physface.video")
 SKIN = "#d9b38c"
 
 
-def linear_rig(neutral: np.ndarray, expressions: np.ndarray, weights: np.ndarray) -> np.ndarray:
-    """The linear blendshape rig ``neutral + sum_k w_k (E_k - neutral)``: (T,V,3) [mm] for weights (T,K)."""
-    from .blendshapes import blendshape_basis
-
-    D = blendshape_basis(np.asarray(neutral, np.float64), np.asarray(expressions, np.float64))  # (3V,K)
-    return neutral[None] + (np.asarray(weights, np.float64) @ D.T).reshape(len(weights), -1, 3)
-
-
 def error_scale(panels: dict, reference: np.ndarray | None, percentile: float = 99.0) -> float:
     """The colour scale's top [mm]: a high percentile of every coloured panel's per-vertex error (at least 0.1)."""
     if reference is None:

@@ -240,6 +240,11 @@ def infer_partner(identity):
     ]
 
 
+def weights_source(identity, task):
+    """Whose projected blendweights drive an infer task: the partner's for retargeting, else the identity's."""
+    return infer_partner(identity) if task == "retarget" else identity
+
+
 def infer_inputs(wildcards):
     ident, task = wildcards.identity, wildcards.task
     files = {
@@ -256,8 +261,7 @@ def infer_inputs(wildcards):
     trained = rules.finetune_contact if task == "finetuned" else rules.train_actuation
     files["model"] = expand(trained.output.model, model=INFER["model"])[0]
     files["model_meta"] = expand(trained.output.meta, model=INFER["model"])[0]
-    source = infer_partner(ident) if task == "retarget" else ident
-    files["weights"] = identity_inputs(source)["weights"]
+    files["weights"] = identity_inputs(weights_source(ident, task))["weights"]
     files["test"] = identity_inputs(ident)["test"]
     files["mandible"] = expand(rules.synth.output.mandible, identity=ident)[0]
     return files
@@ -266,20 +270,14 @@ def infer_inputs(wildcards):
 def video_inputs(wildcards):
     """An infer run and what its video shows beside it: the capture, the linear rig's expressions and weights."""
     ident, task = wildcards.identity, wildcards.task
-    run = expand(
-        "results/{identity}/infer/{task}/{name}.npz",
-        identity=ident,
-        task=task,
-        name=("anim", "anim_noipc"),
-    )
-    source = infer_partner(ident) if task == "retarget" else ident
+    own = identity_inputs(ident)
     return {
-        "anim": run[0],
-        "noipc": run[1],
-        "test": identity_inputs(ident)["test"],
-        "expressions": identity_inputs(ident)["expressions"],
-        "weights": identity_inputs(source)["weights"],
-        "meta": identity_inputs(ident)["meta"],
+        "anim": expand(rules.infer.output.anim, identity=ident, task=task)[0],
+        "noipc": expand(rules.infer.output.noipc, identity=ident, task=task)[0],
+        "test": own["test"],
+        "expressions": own["expressions"],
+        "weights": identity_inputs(weights_source(ident, task))["weights"],
+        "meta": own["meta"],
     }
 
 

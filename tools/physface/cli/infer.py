@@ -58,7 +58,8 @@ log = logging.getLogger("physface.infer")
 @click.option("--config", "config_json", default=None, help="infer settings (InferConfig fields) as JSON.")
 @click.option("--fps", type=float, default=30.0, show_default=True, help="Frame rate written to the exports.")
 @click.option("--mandible", type=IN_FILE, default=None,
-              help="The identity's capture/mandible.npz: the bone mesh in anim.usdc, moved by the model's jaw.")
+              help="The identity's mandible mesh (capture/mandible.npz, or OBJ/PLY): the bone in anim.usdc, moved "
+                   "by the model's jaw.")  # fmt: skip
 @click.option("--out-dir", required=True, type=OUT_DIR, help="Output folder.")
 @click.option("--threads", type=click.IntRange(min=1), default=1, show_default=True, help="Torch CPU threads.")
 @common_options(seed=False)
@@ -89,7 +90,7 @@ def command(model, model_meta, model_bases, identity, hexmesh, embedding, meta, 
     import torch
 
     from ..infer import InferConfig, animate, load_target, load_weights, parse_style, region_mask
-    from ..io import InputError, load_npz
+    from ..io import InputError, load_npz, load_surface
     from ..sim import ConvergenceError
     from ..train import Trainer, load_model_meta
 
@@ -114,11 +115,7 @@ def command(model, model_meta, model_bases, identity, hexmesh, embedding, meta, 
     w = load_weights(weights, weights_key, K)
     bone = None
     if mandible is not None:
-        m = load_npz(mandible, required=("vertices", "faces"))
-        bone = (np.asarray(m["vertices"], np.float64), np.asarray(m["faces"], np.int64))
-        vm, fm = bone
-        if vm.ndim != 2 or vm.shape[1] != 3 or fm.ndim != 2 or fm.shape[1] != 3 or fm.min() < 0 or fm.max() >= len(vm):
-            raise InputError(mandible, "vertices must be (V,3) and faces (F,3) indices into them")
+        bone = load_surface(mandible)
         if osteotomy_scale is not None and "jaw_origin" in meta_arrays:  # the reshaped bone the face followed
             from ..infer import scale_mandible
 

@@ -47,9 +47,10 @@ def command(anim, anim_noipc, reference, expressions, weights, weights_key, meta
 
     import numpy as np
 
+    from ..blendshapes import linear_rig
     from ..infer import load_weights
     from ..io import InputError, atomic_path, load_npz
-    from ..video import linear_rig, render_video
+    from ..video import render_video
 
     a = load_npz(anim, required=("face", "faces", "neutral"))
     T, V = a["face"].shape[:2]
