@@ -15,6 +15,7 @@ report: "workflow/report/workflow.rst"
 
 include: "workflow/rules/common.smk"
 include: "workflow/rules/synth.smk"
+include: "workflow/rules/import.smk"
 include: "workflow/rules/voxelize.smk"
 include: "workflow/rules/project.smk"
 include: "workflow/rules/train.smk"

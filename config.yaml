@@ -29,6 +29,7 @@ voxelize:
   shell_depth_mm: null            # limit tissue to a shell under the skin (null: the whole volume)
   min_bone_inside_fraction: 0.5   # refuse a bone with fewer of its vertices inside the face
   winding_threshold: 0.5          # inside = generalized winding number above this
+  unanchored: drop                # tissue pieces touching no bone: drop them (a warning counts them) or keep them
 
 simulate:
   mu: 1.0                         # shape-targeting stiffness
@@ -99,6 +100,19 @@ synth:
   retarget_pairs: [[id0, id1], [id1, id0]]  # [target, source]: target geometry+style, source blendweights
   pair_frames: 50                 # transfer/retarget truth on the first 50 test frames
   contact_sheet: true             # render capture/contact_sheet.png
+
+imported:                         # identities from real data (workflow/configs/ict.yaml has an example)
+  train: {}                       # name: {source: ict, coefficients: FILE|[...], recordings: [CSV, ...]} or {source: capture, folder: DIR}
+  heldout: {}
+
+import_ict:                       # physface import-ict (ICTConfig) and where the data sets are
+  facekit: ""                     # ICT-FaceKit's FaceXModel folder
+  bones: ""                       # the ArtiSynth jaw bones folder (maxilla, cranium, jaw, coarse_alignment_to_ict.json)
+  fps: 10.0                       # frame rate of the performance frames (the 60 fps recordings subsampled)
+  max_frames_per_recording: 200   # at most this many frames of each recording
+  test_recordings: 1              # the last this many recordings of an identity are its test split
+  lip_band_mm: 6.0                # lip mask: within this distance of the mouth's boundary loop (shrunk if it self-intersects)
+  bone_margin_mm: 2.0             # least tissue depth over a fitted bone vertex
 
 fit_lattice:                      # per training frame the lattice that meets the capture and the bones
   face_weight: 10.0               # face constraint per vertex [mu h] (1: 0.26 mm fit, 10: 0.10, 100: 0.074 = noise)

@@ -299,10 +299,11 @@ def test_ict_head_with_artisynth_bones():
         assert 0.2 * r["n_vertices"] < r["n_attached"] < r["n_vertices"], msg
 
 
-def test_tissue_that_no_bone_holds_is_reported_and_refused_by_the_simulator(caplog):
-    """Two separate blocks of tissue, a bone inside one only: voxelize reports the piece no bone holds (a real
-    head's neck or slivers may be meant for fixed nodes), and a simulator held by the bones alone refuses it with
-    one sentence (a singular problem) instead of failing in the factorization."""
+def test_tissue_that_no_bone_holds_is_dropped_or_refused_by_the_simulator(caplog):
+    """Two separate blocks of tissue, a bone inside one only. By default voxelize drops the piece no bone holds
+    (a warning counts it; its surface is clamped onto the kept lattice) and the simulator factors what is left;
+    with unanchored=keep it reports the piece (a real head's neck may be meant for fixed nodes), and a simulator
+    held by the bones alone refuses it with one sentence instead of failing in the factorization."""
     from physface.sim import ShapeTargetingSim, SingularLattice
     from physface.simulate import BoneAttachment
 
@@ -311,6 +312,22 @@ def test_tissue_that_no_bone_holds_is_reported_and_refused_by_the_simulator(capl
     bone = box_surface((2.0, 2.0, 2.0), corner=(2.0, 2.0, 2.0))
     with caplog.at_level("WARNING"):
         mesh, emb, report = voxelize(concat_surfaces(a, b), bone, None, VoxelizeConfig(spacing_mm=2.0),
+                                     paths={"face": "two.obj"})  # fmt: skip
+    assert (report.n_hexes, report.n_components, report.n_unanchored_pieces, report.n_unanchored_hexes) == \
+        (26, 1, 1, 27)  # fmt: skip  (the bone fills the middle cell of the kept block)
+    assert "two.obj: dropped 1 of 2 pieces of tissue (27 hexes; largest 27) that touch no bone (skull)" in caplog.text
+    f = emb["face"]
+    Vb = concat_surfaces(a, b)[0]
+    assert f.attached[: len(a[0])].all() and not f.attached[len(a[0]) :].any()  # the dropped block's vertices
+    assert f.hex.max() < mesh.n_hexes and mesh.hexes.max() < mesh.n_nodes
+    assert emb["skull"].attached.all() and emb["skull"].hex.max() < mesh.n_hexes
+    err = np.linalg.norm(embedded(mesh, f) - Vb, axis=1)
+    assert err[f.attached].max() < 1e-6 and err[~f.attached].min() > 10.0  # kept exact, dropped clamped (14 mm off)
+    ShapeTargetingSim(mesh, attachment=BoneAttachment.from_embedding(mesh, emb).W)  # factors: not singular
+    caplog.clear()
+    with caplog.at_level("WARNING"):
+        mesh, emb, report = voxelize(concat_surfaces(a, b), bone, None,
+                                     VoxelizeConfig(spacing_mm=2.0, unanchored="keep"),
                                      paths={"face": "two.obj"})  # fmt: skip
     assert (report.n_components, report.n_unanchored_pieces, report.n_unanchored_hexes) == (2, 1, 27)
     assert "two.obj: 1 of 2 pieces of tissue (27 hexes; largest 27) touch no bone (skull)" in caplog.text

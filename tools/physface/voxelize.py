@@ -63,8 +63,14 @@ class VoxelizeConfig:
     the threshold, or enclosed by it (rays along all six axis directions hit the face; the mouth counts)."""
     winding_threshold: float = 0.5
     """A point is inside a surface when its generalized winding number exceeds this value."""
+    unanchored: str = "drop"
+    """Pieces of tissue that touch no bone (slivers and islands of a real head): ``drop`` them from the lattice
+    (a warning counts them; their surface vertices are clamped to the nearest kept hex), or ``keep`` them for
+    fixed nodes to hold (``simulate --fixed``; a simulation with bones alone is singular with them)."""
 
     def __post_init__(self):
+        if self.unanchored not in ("drop", "keep"):
+            raise ValueError(f"unanchored must be drop or keep, got {self.unanchored!r}")
         if not (np.isfinite(self.spacing_mm) and self.spacing_mm > 0):
             raise ValueError(f"spacing_mm must be a positive number of millimetres, got {self.spacing_mm}")
         if int(self.subsamples) != self.subsamples or self.subsamples < 1:
@@ -573,6 +579,27 @@ def voxelize(
             free = np.flatnonzero(~anchored)
             sizes = np.bincount(lc, minlength=n_lc)[free]
             unanchored = (len(free), int(sizes.sum()))
+            if config.unanchored == "drop":
+                # drop them: their hexes leave the lattice (their surface vertices are clamped to the nearest
+                # kept hex below), so no piece is left without a bone to hold it
+                keep = anchored[lc]
+                old_to_new = np.full(H, -1, np.int64)
+                old_to_new[keep] = np.arange(int(keep.sum()))
+                used = np.unique(hexmesh.hexes[keep])
+                node_map = np.full(n_nodes, -1, np.int64)
+                node_map[used] = np.arange(len(used))
+                hexmesh = HexMesh(nodes=hexmesh.nodes[used], hexes=node_map[hexmesh.hexes[keep]],
+                                  spacing=hexmesh.spacing, origin=hexmesh.origin, ijk=hexmesh.ijk[keep])  # fmt: skip
+                piece = np.where(piece >= 0, old_to_new[np.maximum(piece, 0)], -1)
+                hex_cell = hex_cell[keep]
+                H, n_nodes, hex_ijk = hexmesh.n_hexes, hexmesh.n_nodes, hexmesh.ijk
+                for nb in vp_valid:
+                    vp_valid[nb] = vp_valid[nb] & (piece[vp_offset[nb] + np.arange(len(vp_valid[nb]))] >= 0)
+                log.warning("%s: dropped %d of %d pieces of tissue (%d hexes; largest %d) that touch no bone (%s) at "
+                            "spacing_mm %g; the surface vertices in them are clamped to the nearest kept hex",
+                            face_path, len(free), n_lc, unanchored[1], int(sizes.max()), ", ".join(bones),
+                            h)  # fmt: skip
+                break
             log.warning("%s: %d of %d pieces of tissue (%d hexes; largest %d) touch no bone (%s) at spacing_mm %g: "
                         "a simulation must hold them by fixed nodes (simulate --fixed), or they make it singular; "
                         "check that the bones lie inside the face, or use a smaller spacing_mm", face_path, len(free),

@@ -1,6 +1,7 @@
 # Helpers for every rule: the config is validated here first; no rules are defined in this file.
 import json
 import os
+import re
 import sys
 
 import difflib
@@ -52,9 +53,35 @@ os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
 DEVICE = config.get("device", "cpu")
 GPUS = 1 if DEVICE.startswith("cuda") else 0
 
-TRAIN_IDENTITIES = list(config["synth"]["identities"]["train"])
-HELDOUT_IDENTITIES = list(config["synth"]["identities"]["heldout"])
+# identities: synthetic ones (rule synth, with ground truth) and imported ones (rules import_ict, import_capture)
+SYNTH_IDENTITIES = list(config["synth"]["identities"]["train"]) + list(
+    config["synth"]["identities"]["heldout"]
+)
+IMPORTED = {
+    **config.get("imported", {}).get("train", {}),
+    **config.get("imported", {}).get("heldout", {}),
+}
+TRAIN_IDENTITIES = list(config["synth"]["identities"]["train"]) + list(
+    config.get("imported", {}).get("train", {})
+)
+HELDOUT_IDENTITIES = list(config["synth"]["identities"]["heldout"]) + list(
+    config.get("imported", {}).get("heldout", {})
+)
 IDENTITIES = TRAIN_IDENTITIES + HELDOUT_IDENTITIES
+if len(set(IDENTITIES)) != len(IDENTITIES):
+    raise WorkflowError(
+        f"identity names must be unique across synth.identities and imported: {IDENTITIES}"
+    )
+if not TRAIN_IDENTITIES:
+    raise WorkflowError(
+        "no training identity: synth.identities.train and imported.train are both empty"
+    )
+TRUTH_IDENTITIES = [i for i in TRAIN_IDENTITIES if i in SYNTH_IDENTITIES]
+
+
+def names_regex(names):
+    """A wildcard constraint matching exactly these names (none: matching nothing)."""
+    return "|".join(re.escape(n) for n in names) if names else "(?!x)x"
 
 
 wildcard_constraints:
@@ -198,7 +225,7 @@ def evaluate_inputs(models):
         expand(rules.synth.output.expressions, identity=i)[0] for i in TRAIN_IDENTITIES
     ]
     files["truth"] = [
-        expand(rules.synth.output.truth, identity=i)[0] for i in TRAIN_IDENTITIES
+        expand(rules.synth.output.truth, identity=i)[0] for i in TRUTH_IDENTITIES
     ]
     files["models"] = expand(rules.train_actuation.output.model, model=models)
     files["model_metas"] = expand(rules.train_actuation.output.meta, model=models)
@@ -213,7 +240,7 @@ def evaluate_args(inputs, model):
     if model_seed(model)[0] not in config["experiments"]["cross_identity"]:
         return args
     # synthetic identities carry cross-identity truth (style transfer, retargeting)
-    for ident, truth in zip(TRAIN_IDENTITIES, inputs["truth"]):
+    for ident, truth in zip(TRUTH_IDENTITIES, inputs["truth"]):
         args += f" --transfer-truth {ident}={truth}/transfer.npz --retarget-truth {ident}={truth}/retarget.npz"
     return args
 
@@ -315,3 +342,42 @@ def infer_args(wildcards, input):
     if task == "press":
         args += f" --jaw-close-deg {INFER['jaw_close_deg']}"
     return args
+
+
+# ---------------------------------------------------------------- imported identities (import.smk)
+CAPTURE_FILES = {
+    k: f"results/{{identity}}/capture/{k}.npz"
+    for k in (
+        "face",
+        "skull",
+        "mandible",
+        "template",
+        "meta",
+        "expressions",
+        "train",
+        "test",
+    )
+}
+ICT_IDENTITIES = [n for n, s in IMPORTED.items() if s["source"] == "ict"]
+CAPTURE_IDENTITIES = [n for n, s in IMPORTED.items() if s["source"] == "capture"]
+
+
+def ict_coefficients(wildcards):
+    """--coefficients FILE or --coefficient-list for an ICT identity."""
+    c = IMPORTED[wildcards.identity].get("coefficients", [])
+    if isinstance(c, str):
+        return f"--coefficients {c}"
+    return "--coefficient-list '" + ",".join(str(float(x)) for x in c) + "'"
+
+
+def ict_recordings(wildcards):
+    return IMPORTED[wildcards.identity].get("recordings", [])
+
+
+def ict_json():
+    cfg = {
+        k: v
+        for k, v in config.get("import_ict", {}).items()
+        if k not in ("facekit", "bones")
+    }
+    return json.dumps(cfg, sort_keys=True, separators=(",", ":"))

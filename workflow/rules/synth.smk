@@ -24,6 +24,8 @@ rule synth:
         "logs/synth/{identity}.log",
     benchmark:
         "benchmarks/synth/{identity}.tsv"
+    wildcard_constraints:
+        identity=names_regex(SYNTH_IDENTITIES),
     conda:
         "../envs/physface.yaml"
     threads: 1

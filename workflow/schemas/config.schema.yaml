@@ -41,6 +41,10 @@ properties:
         exclusiveMinimum: 0
         exclusiveMaximum: 1
         default: 0.5
+      unanchored:
+        description: Tissue pieces that touch no bone - drop them (a warning counts them) or keep them for fixed nodes.
+        enum: [drop, keep]
+        default: drop
   simulate:
     description: Shape-targeting simulator (SimConfig), used by every stage that simulates.
     type: object
@@ -186,6 +190,55 @@ properties:
         type: integer
         minimum: 1
         default: 200
+  imported:
+    description: >-
+      Identities from real data, by name: {source: ict, coefficients: FILE or a list, recordings: [CSV, ...]}
+      (physface import-ict) or {source: capture, folder: DIR} (physface import-capture). They train and are
+      evaluated beside the synthetic ones (the same expression names are required across every training
+      identity); evaluation against the truth (style transfer, retargeting) uses the synthetic ones alone.
+    type: object
+    additionalProperties: false
+    default: {}
+    properties:
+      train:
+        type: object
+        default: {}
+        additionalProperties:
+          type: object
+          required: [source]
+          properties:
+            source: {enum: [ict, capture]}
+            coefficients: {type: [string, array]}
+            recordings: {type: array, items: {type: string}, minItems: 1}
+            folder: {type: string}
+          additionalProperties: false
+      heldout:
+        type: object
+        default: {}
+        additionalProperties:
+          type: object
+          required: [source]
+          properties:
+            source: {enum: [ict, capture]}
+            coefficients: {type: [string, array]}
+            recordings: {type: array, items: {type: string}, minItems: 1}
+            folder: {type: string}
+          additionalProperties: false
+  import_ict:
+    description: ICT-FaceKit identities (physface import-ict; ICTConfig), and where the FaceKit and the bones are.
+    type: object
+    additionalProperties: false
+    default: {}
+    properties:
+      facekit: {type: string, description: ICT-FaceKit's FaceXModel folder.}
+      bones: {type: string, description: The ArtiSynth jaw bones folder.}
+      fps: {type: number, exclusiveMinimum: 0, description: Frame rate of the performance frames.}
+      max_frames_per_recording: {type: integer, minimum: 1}
+      test_recordings: {type: integer, minimum: 0, description: The last this many recordings are the test split.}
+      lip_band_mm: {type: number, exclusiveMinimum: 0}
+      bone_margin_mm: {type: number, minimum: 0}
+      skull_parts: {type: array, items: {type: string}}
+      mandible_part: {type: string}
   synth:
     description: Synthetic identities with ground truth (physface synth; SynthConfig).
     type: object
@@ -215,7 +268,6 @@ properties:
             items:
               type: string
               minLength: 1
-            minItems: 1
             default:
             - id0
             - id1

@@ -27,6 +27,8 @@ COMMANDS = {
     "infer-summary": "infer_summary",
     "render-video": "render_video",
     "import-livelink": "import_livelink",
+    "import-ict": "import_ict",
+    "import-capture": "import_capture",
 }
 
 

@@ -1,0 +1,29 @@
+# A real-data reproduction: three ICT-FaceKit identities driven by Live Link Face recordings, a short schedule.
+# snakemake --cores 2 --configfile workflow/configs/ict.yaml --config data=../shared/data   (paths below: edit to
+# where ICT-FaceKit and the ArtiSynth bones are; these are the shared data set's)
+synth:
+  identities:
+    train: []
+    heldout: []
+  transfer_pairs: []
+  retarget_pairs: []
+
+imported:
+  train:
+    ict0: {source: ict, coefficients: ../shared/data/ict_facekit/sample_identity_coeffs.json, recordings: &recs [../shared/data/neurosync_livelink_arkit/Angry_MySlate_164_iPhone_cal.csv.gz, ../shared/data/neurosync_livelink_arkit/Fearful_MySlate_161_iPhone_cal.csv.gz, ../shared/data/neurosync_livelink_arkit/Happy_Happy.csv.gz]}
+    ict1: {source: ict, coefficients: [1.5, -1.0, 0.5, 0.0, 1.0, -0.5, 0.0, 0.0, 0.0, 0.0], recordings: *recs}
+    ict2: {source: ict, coefficients: [-1.5, 1.0, -0.5, 1.0, 0.0, 0.5, -1.0, 0.0, 0.0, 0.0], recordings: *recs}
+  heldout: {}
+
+import_ict:
+  facekit: ../shared/data/ict_facekit/FaceXModel
+  bones: ../shared/data/artisynth_jaw_bones
+  fps: 5.0
+  max_frames_per_recording: 60
+
+voxelize:
+  spacing_mm: 10.0
+
+experiments:
+  variants: [CSWL]
+  cross_identity: []
