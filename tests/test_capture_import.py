@@ -256,3 +256,11 @@ def test_an_ict_identity_with_fitted_bones(tmp_path):
     assert abs(th["identity"] - th["generic"]) < 1.0, th
     assert not ci.lip_mask_intersects(cap.face[0], cap.face[1], cap.lip_mask) and cap.lip_mask.sum() > 100
     assert len(cap.splits["train"][0]) == 8 and len(cap.splits["test"][0]) == 8
+    # the recordings come back exactly: projecting the imported frames onto the imported expressions
+    from physface.blendshapes import ProjectConfig, project_frames
+    from physface.ict import recording_weights
+
+    W = recording_weights(recs[:1], cap.expression_names, 10.0, 8)[0]
+    face, _, seq = cap.splits["train"]
+    p = project_frames(cap.face[0], cap.expressions_face, face, seq, ProjectConfig())
+    assert np.abs(p.weights - W).max() < 1e-9

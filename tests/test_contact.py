@@ -202,3 +202,24 @@ def test_the_contact_band_keeps_a_pressed_lip_off_the_skin_outside_the_mask():
         assert not hits["intersecting"][0] and st.n_collisions > 0
         gap = face[~lip, 0].min() - face[lip, 0].max()
         assert 0 < gap < 0.1, (band, gap)
+
+
+def test_triangles_intersecting_at_rest_are_found_and_left_out_of_the_proxy():
+    """Two triangles that cross each other at rest and one apart: the crossing pair is found (pymeshlab), the
+    collision proxy and the whole-surface count leave it out, so a rest state like ICT's mouth corners does not
+    read as a contact failure."""
+    import scipy.sparse as sp
+    from physface.contact import lip_proxy, rest_intersecting, surface_intersections, without_rest_intersections
+
+    V = np.array([[0, 0, 0], [2, 0, 0], [0, 2, 0],  # in z = 0
+                  [0.5, 0.5, -1], [0.5, 0.5, 1], [1.5, -1, 0.2],  # through the first one
+                  [10, 0, 0], [12, 0, 0], [10, 2, 0]], float)  # fmt: skip
+    F = np.array([[0, 1, 2], [3, 4, 5], [6, 7, 8]])
+    np.testing.assert_array_equal(rest_intersecting(V, F), [True, True, False])
+    assert surface_intersections(V[None], F)["intersecting"][0]
+    kept = without_rest_intersections(V, F)
+    np.testing.assert_array_equal(kept, F[2:])
+    assert not surface_intersections(V[None], kept)["intersecting"][0]
+    W, tri, used = lip_proxy(sp.eye(9, format="csr"), F, np.ones(9, bool), None, V)
+    np.testing.assert_array_equal(used, [6, 7, 8])
+    assert len(tri) == 1

@@ -66,3 +66,44 @@ def test_the_slurm_profile_requests_what_each_job_declares(tmp_path, device):
         if rule == "train_actuation":
             assert values["mem_mb"] == "8000" and values["runtime"] == "120"
     assert {"synth", "train_actuation", "infer", "video"} <= seen
+
+
+def test_imported_identities_are_imported_not_synthesized(tmp_path):
+    """A mixed set (two synthetic, one capture folder, one ICT identity): synth runs for the synthetic ones only,
+    import_capture and import_ict for theirs, training takes all four, the truth-based scores the synthetic two."""
+    if SNAKEMAKE is None:
+        pytest.skip("snakemake is not installed")
+    folder = tmp_path / "anna"
+    folder.mkdir()
+    (folder / "capture.yaml").write_text("units: mm\n")
+    rec = tmp_path / "take.csv"
+    rec.write_text("Timecode\n")
+    cfg = tmp_path / "mixed.yaml"
+    cfg.write_text(f"""
+imported:
+  train:
+    anna: {{source: capture, folder: {folder}}}
+    ict0: {{source: ict, coefficients: [0.5, -0.5], recordings: [{rec}]}}
+import_ict: {{facekit: /nowhere/FaceXModel, bones: /nowhere/bones}}
+""")
+    cmd = [SNAKEMAKE, "-n", "-p", "--snakefile", str(ROOT / "Snakefile"), "--configfile",
+           str(ROOT / "tests/e2e/config.yaml"), str(cfg), "--directory", str(tmp_path / "run"), "--", "results/all/evaluate/main/table1.csv"]  # fmt: skip
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:] + proc.stdout[-3000:]
+    out = proc.stdout
+    jobs = re.findall(r"rule (\w+):\n(.*?)(?=\n\n|\Z)", out, re.S)
+    by_rule = {}
+    for rule, body in jobs:
+        w = re.search(r"wildcards: identity=(\w+)", body)
+        if w:
+            by_rule.setdefault(rule, set()).add(w.group(1))
+    synthetic = set(re.findall(r"train: \[([^\]]*)\]", (ROOT / "tests/e2e/config.yaml").read_text())[0].replace(
+        " ", "").split(","))  # fmt: skip
+    assert by_rule["synth"] == synthetic
+    assert by_rule["import_capture"] == {"anna"} and by_rule["import_ict"] == {"ict0"}
+    assert {"anna", "ict0"} <= by_rule["project_blendshapes"]
+    assert f"--folder {folder} --name anna" in out
+    assert "--coefficient-list '0.5,-0.5'" in out and f"--recording {rec}" in out
+    ev = re.search(r"physface evaluate-model .*", out).group(0)
+    assert "--identity anna" in ev and "--identity ict0" in ev
+    assert "--transfer-truth anna=" not in ev and "--transfer-truth ict0=" not in ev

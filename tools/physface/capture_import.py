@@ -320,8 +320,17 @@ class Capture:
     report: dict = field(default_factory=dict)
 
     def check(self, where) -> None:
-        """The capture format's invariants (data_layout.md), as InputError naming ``where``."""
+        """The capture format's invariants (data_layout.md), as InputError naming ``where``; the rest face's
+        self-intersections (which contact leaves out) are counted into the report."""
+        from .contact import rest_intersecting
+
         V, F = self.face
+        bad = rest_intersecting(V, F)
+        self.report["rest_intersecting_triangles"] = int(bad.sum())
+        if bad.any():
+            log.warning("%s: %d of %d triangles of the neutral face intersect it at rest (e.g. near %s mm); contact "
+                        "and the intersection counts leave them out", where, int(bad.sum()), len(F),
+                        np.round(V[F[bad][0]].mean(0), 1).tolist())  # fmt: skip
         K = len(self.expression_names)
         if len(set(self.expression_names)) != K or K == 0:
             raise InputError(where, f"expression names must be unique and non-empty, got {self.expression_names}")

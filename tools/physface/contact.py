@@ -112,13 +112,35 @@ def contact_region(face: np.ndarray, lip_mask: np.ndarray, band_mm: float | None
     return d <= band_mm + 1e-9
 
 
+def rest_intersecting(rest: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(F,) bool: the triangles of the surface (rest (V,3), faces (F,3)) that intersect another one of it at rest
+    (pymeshlab's per-face self-intersection test). A real head can come so (ICT-FaceKit's mouth corners): contact
+    cannot undo what the rest state already has, so the collision proxy and the intersection counts leave them out."""
+    import pymeshlab
+
+    ms = pymeshlab.MeshSet()
+    ms.add_mesh(pymeshlab.Mesh(np.asarray(rest, np.float64), np.asarray(faces, np.int32)))
+    ms.apply_filter("compute_selection_by_self_intersections_per_face")
+    return np.asarray(ms.current_mesh().face_selection_array(), bool)
+
+
+def without_rest_intersections(rest: np.ndarray, faces: np.ndarray, what: str = "the face") -> np.ndarray:
+    """The triangles that do not intersect the surface at rest; a warning counts the others."""
+    bad = rest_intersecting(rest, faces)
+    if bad.any():
+        log.warning("%d of %d triangles of %s intersect it at rest; contact and the intersection counts leave them "
+                    "out", int(bad.sum()), len(faces), what)  # fmt: skip
+    return np.asarray(faces)[~bad]
+
+
 def lip_proxy(W_face: sp.spmatrix, faces: np.ndarray, lip_mask: np.ndarray, band_mm: float | None,
               rest: np.ndarray):  # fmt: skip
     """Collision proxy of the lips: the rows of the face embedding of the submesh of the lip mask grown by
-    ``band_mm`` on the rest face ``rest`` (V,3), its triangles and vertices."""
+    ``band_mm`` on the rest face ``rest`` (V,3), its triangles (less those intersecting the face at rest) and
+    vertices."""
     if band_mm != 0.0:
         lip_mask = contact_region(rest, lip_mask, band_mm)
-    tri, used = lip_submesh(faces, lip_mask)
+    tri, used = lip_submesh(without_rest_intersections(rest, faces), lip_mask)
     return sp.csr_matrix(W_face)[used], tri, used
 
 

@@ -135,7 +135,7 @@ def summarize_identity(infer_dir, lip_mask: np.ndarray, mandible: tuple[np.ndarr
     paralysis, osteotomy of ``infer_dir``; absent ones are skipped)."""
     from pathlib import Path
 
-    from .contact import surface_intersections
+    from .contact import surface_intersections, without_rest_intersections
 
     infer_dir = Path(infer_dir)
     runs = {t: _load_run(infer_dir / t) for t in TASKS if (infer_dir / t / "report.json").is_file()}
@@ -149,7 +149,7 @@ def summarize_identity(infer_dir, lip_mask: np.ndarray, mandible: tuple[np.ndarr
     faces = ref["faces"]
     T = len(ref["face"])
     if test_face is not None:
-        hits = surface_intersections(test_face[:T], faces, lip_mask)
+        hits = surface_intersections(test_face[:T], without_rest_intersections(ref["neutral"], faces), lip_mask)
         out["capture_intersecting_frames"] = int(hits["intersecting"].sum())
         out["capture_intersecting_regions"] = {k: int(v.sum()) for k, v in hits.items() if k != "intersecting"}
     if "ipc" in rep and "error_mm" in rep.get("noipc", {}):
