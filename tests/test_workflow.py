@@ -87,7 +87,8 @@ imported:
 import_ict: {{facekit: /nowhere/FaceXModel, bones: /nowhere/bones}}
 """)
     cmd = [SNAKEMAKE, "-n", "-p", "--snakefile", str(ROOT / "Snakefile"), "--configfile",
-           str(ROOT / "tests/e2e/config.yaml"), str(cfg), "--directory", str(tmp_path / "run"), "--", "results/all/evaluate/main/table1.csv"]  # fmt: skip
+           str(ROOT / "tests/e2e/config.yaml"), str(cfg), "--directory", str(tmp_path / "run"), "--",
+           "results/all/evaluate/main/table1.csv"]  # fmt: skip
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr[-3000:] + proc.stdout[-3000:]
     out = proc.stdout
