@@ -69,7 +69,7 @@ def test_friction_drags_the_other_block_along():
     slide = {}
     for mu in (0.0, 0.8):
         solver = ContactSolver(sim, W, faces, ContactConfig(dhat_mm=0.1, rtol=1e-6, friction=mu))
-        x, stats = solve_sequence(solver, seq, None, sim.mesh.nodes)
+        x, stats = solve_sequence(solver, lambda t: (seq[t : t + 1], None), len(seq), sim.mesh.nodes)
         assert all(s.converged for s in stats) and not solver.has_intersections(x[1])
         face_b = W[8:] @ (x[1] - x[0])  # block B's vertices between the frames
         slide[mu] = float(np.abs(face_b[:, 1]).max())
@@ -119,13 +119,14 @@ def test_an_unconverged_contact_solve_is_never_used_silently():
     sim, A, W, faces = _pushing_blocks()
     solver = ContactSolver(sim, W, faces, ContactConfig(dhat_mm=0.1, rtol=1e-10, max_iter=1))
     with pytest.raises(ConvergenceError, match="contact solve failed for 1 frame.*frame 0"):
-        solve_sequence(solver, A, None, sim.mesh.nodes)
+        solve_sequence(solver, lambda t: (A[t : t + 1], None), len(A), sim.mesh.nodes)
     with pytest.raises(ConvergenceError, match="frame 0"):
         simulate_contact(solver, A.clone().requires_grad_(True), None, sim.mesh.nodes[None])
-    x, stats = solve_sequence(solver, A, None, sim.mesh.nodes, raise_on_failure=False)
+    x, stats = solve_sequence(solver, lambda t: (A[t : t + 1], None), len(A), sim.mesh.nodes,
+                               raise_on_failure=False)
     assert [s.converged for s in stats] == [False] and stats[0].residual > 1e-10
     good = ContactSolver(sim, W, faces, ContactConfig(dhat_mm=0.1, rtol=1e-6))
-    assert all(s.converged for s in solve_sequence(good, A, None, sim.mesh.nodes)[1])
+    assert all(s.converged for s in solve_sequence(good, lambda t: (A[t : t + 1], None), len(A), sim.mesh.nodes)[1])
 
 
 def test_bone_target_gradient_through_contact_at_training_tolerances():

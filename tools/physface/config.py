@@ -17,3 +17,10 @@ def build_config(cls: type[T], values: Mapping | None, section: str) -> T:
     if unknown:
         raise ValueError(f"unknown {section} setting(s) {', '.join(unknown)}; known: {', '.join(sorted(known))}")
     return cls(**values)
+
+
+def split_seed(name: str) -> tuple[str, int | None]:
+    """A model's name and the seed of its suffix: 'CSWL-seed1' -> ('CSWL', 1), 'CSWL' -> ('CSWL', None). Models
+    of a seed other than the top-level one are named so (the workflow's and evaluation's one convention)."""
+    base, sep, seed = name.rpartition("-seed")
+    return (base, int(seed)) if sep and seed.isdigit() else (name, None)

@@ -451,20 +451,30 @@ class ContactSolver:
         return self._pcg(eq, HB, -g, forcing, self.config.cg_max_iter)[0]
 
 
-def solve_sequence(solver: ContactSolver, A: torch.Tensor, bone_targets: torch.Tensor | None, x0: np.ndarray,
-                   raise_on_failure: bool = True, progress: bool = False):  # fmt: skip
-    """Frames one after another, each started from the previous result. Returns nodes (T,N,3) and stats.
+def solve_sequence(solver: ContactSolver, frames, T: int, x0: np.ndarray, raise_on_failure: bool = True,
+                   start=None, progress: bool = False, desc: str = "contact solve"):  # fmt: skip
+    """Frames one after another, each started from the previous result. ``frames(t)`` gives frame t's actuation
+    (1,H,8,3,3) and bone targets (or None); ``start(t, x_prev)`` the iterate a frame starts from (default the
+    previous result). Returns nodes (T,N,3) and the per-frame stats (their ``seconds`` the frame's solve).
 
     A frame that misses the contact tolerance raises ConvergenceError naming it, unless ``raise_on_failure`` is
-    False (then its stats say ``converged=False`` and the caller must record it)."""
+    False: then a warning names it, its stats say ``converged=False`` and the caller must record it."""
+    import time
+
     from tqdm.auto import tqdm
 
     out, stats = [], []
     x = x0
-    for t in tqdm(range(A.shape[0]), desc="contact", unit="frame", disable=not progress):
-        x, st = solver.solve(A[t : t + 1], None if bone_targets is None else bone_targets[t : t + 1], x, x_prev=x)
+    for t in tqdm(range(T), desc=desc, unit="frame", disable=not progress):
+        A, targets = frames(t)
+        t0 = time.perf_counter()
+        x_new, st = solver.solve(A, targets, x if start is None else start(t, x), x_prev=x)
+        st.seconds = time.perf_counter() - t0
+        if not st.converged:
+            if raise_on_failure:
+                raise ConvergenceError(desc, [t], [st.residual])
+            log.warning("frame %d: %s unconverged (residual %.3g), kept", t, desc, st.residual)
+        x = x_new
         out.append(x)
         stats.append(st)
-        if not st.converged and raise_on_failure:
-            raise ConvergenceError("contact solve", [t], [st.residual])
     return np.stack(out), stats

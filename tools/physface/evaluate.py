@@ -16,6 +16,7 @@ import numpy as np
 import torch
 
 from .blendshapes import linear_rig
+from .config import split_seed
 from .train import IdentityData, Trainer
 
 log = logging.getLogger("physface.evaluate")
@@ -229,8 +230,7 @@ def load_model_evaluation(folder) -> dict:
 
 def seed_base(name: str) -> str:
     """A model's name without its seed suffix: 'CSWL-seed1' -> 'CSWL' (the workflow's names of other seeds)."""
-    base, sep, seed = name.rpartition("-seed")
-    return base if sep and seed.isdigit() else name
+    return split_seed(name)[0]
 
 
 def seed_rows(results: list[dict]) -> list[tuple[str, float, float | None, int]]:

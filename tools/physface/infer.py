@@ -22,9 +22,8 @@ from scipy.spatial import cKDTree
 from tqdm.auto import tqdm
 
 from .config import build_config
-from .contact import ContactConfig, ContactSolver
+from .contact import ContactConfig, ContactSolver, solve_sequence
 from .io import InputError
-from .sim import ConvergenceError
 from .train import Trainer
 
 log = logging.getLogger("physface.infer")
@@ -153,21 +152,17 @@ def animate(trainer: Trainer, weights: np.ndarray, style: torch.Tensor, cfg: Inf
                 raise InputError(None, "IPC needs the lip mask (capture meta.npz)")
             Wf = p.data.embedding["face"].matrix(p.data.hexmesh.hexes, p.sim.N)
             solver = ContactSolver.for_lips(p.sim, Wf, p.data.faces, lip_mask, cfg.contact)
-            x_prev = p.data.hexmesh.nodes.copy()
-            xs, st = [], []
-            for t in tqdm(range(T), desc="infer ipc", disable=not progress):
+            x_free = x.cpu().numpy()
+
+            def frame(t):
                 A, _, targets = drive(slice(t, t + 1))
-                t0 = time.perf_counter()  # started on the way to the contact-free result (whose time is its own)
-                x_new, stats = solver.solve(A, targets, solver.toward(x_prev, x[t].cpu().numpy()), x_prev=x_prev)
-                stats.seconds = time.perf_counter() - t0
-                if not stats.converged and not cfg.allow_unconverged:
-                    raise ConvergenceError("IPC contact solve", [t], [stats.residual])
-                if not stats.converged:
-                    log.warning("frame %d: IPC contact solve unconverged (residual %.3g), kept", t, stats.residual)
-                xs.append(x_new)
-                st.append(stats)
-                x_prev = x_new
-            xi = np.stack(xs)
+                return A, targets
+
+            # each frame starts on the way to its contact-free result (whose time is its own)
+            xi, st = solve_sequence(solver, frame, T, p.data.hexmesh.nodes.copy(),
+                                    raise_on_failure=not cfg.allow_unconverged,
+                                    start=lambda t, x_prev: solver.toward(x_prev, x_free[t]), progress=progress,
+                                    desc="IPC contact solve")  # fmt: skip
             out["ipc"] = Animation(face=np.stack([Wf @ xt for xt in xi]), nodes=xi,
                                    stats={k: np.array([getattr(s_, k) for s_ in st]) for k in
                                           ("iterations", "residual", "min_distance_mm", "n_collisions", "seconds",

@@ -200,7 +200,9 @@ def _run_contact(inputs, sim, targets, lips, contact, progress) -> SimulationRes
     solver = ContactSolver.for_lips(sim, Wf, inputs.embedding.faces["face"], lips, contact)
     T = len(inputs.A)
     A = torch.as_tensor(inputs.A, device=sim.device)
-    nodes, stats = solve_sequence(solver, A, targets(np.arange(T)), inputs.hexmesh.nodes.copy(), progress=progress)
+    bone = targets(np.arange(T))
+    nodes, stats = solve_sequence(solver, lambda t: (A[t : t + 1], None if bone is None else bone[t : t + 1]), T,
+                                  inputs.hexmesh.nodes.copy(), progress=progress)  # fmt: skip
     face = np.stack([Wf @ n for n in nodes])
     arr = {k: np.array([getattr(s, k) for s in stats]) for k in ("min_distance_mm", "n_collisions", "converged")}
     return SimulationResult(nodes=nodes, face=face, iterations=np.array([s.iterations for s in stats]),

@@ -10,6 +10,8 @@ import yaml
 from snakemake.exceptions import WorkflowError
 from snakemake.utils import validate
 
+from physface.config import split_seed
+
 
 def check_config_keys(values, schema, where=""):
     """A mistyped key in one line with the nearest known one (the schema's own error prints all of it)."""
@@ -132,10 +134,8 @@ def seeded(names, seeds):
 
 def model_seed(model):
     """(the model's name without its seed suffix, its training seed)."""
-    base, sep, seed = model.rpartition("-seed")
-    if sep and seed.isdigit():
-        return base, int(seed)
-    return model, config["seed"]
+    base, seed = split_seed(model)
+    return base, config["seed"] if seed is None else seed
 
 
 def model_variant(model):
