@@ -264,3 +264,19 @@ def test_an_ict_identity_with_fitted_bones(tmp_path):
     face, _, seq = cap.splits["train"]
     p = project_frames(cap.face[0], cap.expressions_face, face, seq, ProjectConfig())
     assert np.abs(p.weights - W).max() < 1e-9
+
+
+def test_quiet_and_verbose(tmp_path):
+    """Default: the one-line summary, no INFO lines; -q: nothing on success; -v: the stages' INFO lines."""
+    f, *_ = _capture_folder(tmp_path)
+    runs = {}
+    for flag in ("", "-q", "-v"):
+        out = tmp_path / f"out{flag}"
+        args = ["import-capture", "--folder", str(f), "--out-capture", str(out), "--no-progress"]
+        args += [flag] if flag else []
+        res = CliRunner().invoke(main, args)
+        assert res.exit_code == 0, res.output
+        runs[flag] = res.output
+    assert "2 expressions" in runs[""] and "INFO" not in runs[""]
+    assert runs["-q"] == ""
+    assert "INFO" in runs["-v"] and "2 expressions" in runs["-v"]

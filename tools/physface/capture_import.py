@@ -638,4 +638,7 @@ def read_capture_folder(folder, name: str = "") -> Capture:
                   expression_names=names, expressions_face=E_all[:, lo:hi], expressions_mandible=mand_k, lip_mask=lips,
                   jaw_frame=frame, fps=float(spec["fps"]), splits=splits, report=rep)  # fmt: skip
     cap.check(where)
+    log.info("%s: %d expressions, %d train and %d test frames in %d sequences, hinge from %s, lip mask from %s",
+             where, len(names), len(splits["train"][0]), len(splits["test"][0]), n_seq, rep["jaw_hinge"]["from"],
+             rep["lip_mask"]["from"])  # fmt: skip
     return cap

@@ -29,9 +29,9 @@ rule evaluate_model:
         args=lambda wildcards, input: evaluate_args(input, wildcards.model),
         out_dir=lambda wildcards, output: os.path.dirname(output.npz),
     shell:
-        "physface evaluate-model {params.args} --model {input.models[0]} --model-meta {input.model_metas[0]}"
-        " --name {wildcards.model} --threads {threads} --device {params.device} --out-dir {params.out_dir}"
-        " --no-progress 2> {log}"
+        "physface evaluate-model {params.args} --model {wildcards.model}={input.models[0]} --model-meta {input.model_metas[0]}"
+        " --threads {threads} --device {params.device} --out-dir {params.out_dir}"
+        " -v --no-progress 2> {log}"
 
 
 rule evaluate:
@@ -87,4 +87,4 @@ rule evaluate:
         out_dir=lambda wildcards, output: os.path.dirname(output.table),
         seed=config["seed"],
     shell:
-        "physface evaluate-report {params.args} --seed {params.seed} --out-dir {params.out_dir} --no-progress 2> {log}"
+        "physface evaluate-report {params.args} --seed {params.seed} --out-dir {params.out_dir} -v --no-progress 2> {log}"

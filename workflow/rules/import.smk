@@ -39,7 +39,7 @@ rule import_ict:
     shell:
         "physface import-ict --facekit {params.facekit} --bones {params.bones} {params.coefficients}"
         " {params.recordings} --name {wildcards.identity} --config '{params.config}'"
-        " --out-capture {params.capture} --no-progress 2> {log}"
+        " --out-capture {params.capture} -v --no-progress 2> {log}"
 
 
 rule import_capture:
@@ -73,4 +73,4 @@ rule import_capture:
         capture=lambda wildcards, output: os.path.dirname(output.face),
     shell:
         "physface import-capture --folder {params.folder} --name {wildcards.identity}"
-        " --out-capture {params.capture} --no-progress 2> {log}"
+        " --out-capture {params.capture} -v --no-progress 2> {log}"

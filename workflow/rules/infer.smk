@@ -35,7 +35,7 @@ rule infer:
         out_dir=lambda wildcards, output: os.path.dirname(output.anim),
     shell:
         "physface infer {params.args} --config '{params.config}'"
-        " --threads {threads} --device {params.device} --out-dir {params.out_dir} --no-progress 2> {log}"
+        " --threads {threads} --device {params.device} --out-dir {params.out_dir} -v --no-progress 2> {log}"
 
 
 rule video:
@@ -68,7 +68,7 @@ rule video:
     shell:
         "physface render-video --anim {input.anim} --anim-noipc {input.noipc} {params.reference}"
         " --expressions {input.expressions} --weights {input.weights} --weights-key test_weights"
-        " --meta {input.meta} --fps {params.fps} --out {output.video} --no-progress 2> {log}"
+        " --meta {input.meta} --fps {params.fps} --out {output.video} -v --no-progress 2> {log}"
 
 
 rule infer_summary:
@@ -108,4 +108,4 @@ rule infer_summary:
         ),
     shell:
         "physface infer-summary {params.args} --out-json {output.json} --out-md {output.md} --out-csv {output.csv}"
-        " --no-progress 2> {log}"
+        " -v --no-progress 2> {log}"

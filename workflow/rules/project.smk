@@ -29,7 +29,7 @@ rule project_blendshapes:
     shell:
         "physface project-blendshapes --face {input.face} --expressions {input.expressions}"
         " --train {input.train} --test {input.test} --meta {input.meta} --config '{params.config}'"
-        " --out-weights {output.weights} --out-report {output.report} --no-progress 2> {log}"
+        " --out-weights {output.weights} --out-report {output.report} -v --no-progress 2> {log}"
 
 
 rule pretrain_mapping:
@@ -60,4 +60,4 @@ rule pretrain_mapping:
     shell:
         "physface pretrain-mapping --face {input.face} --skull {input.skull} --mandible {input.mandible}"
         " --template {input.template} --config '{params.config}' --seed {params.seed} --device {params.device}"
-        " --out-model {output.model} --out-meta {output.meta} --out-report {output.report} --no-progress 2> {log}"
+        " --out-model {output.model} --out-meta {output.meta} --out-report {output.report} -v --no-progress 2> {log}"

@@ -33,7 +33,7 @@ rule fit_lattice:
     shell:
         "physface fit-lattice --hexmesh {input.hexmesh} --embedding {input.embedding} --capture {input.capture}"
         " --config '{params.config}' --mu {params.mu} --threads {threads} --out {output.fit}"
-        " --out-report {output.report} --no-progress 2> {log}"
+        " --out-report {output.report} -v --no-progress 2> {log}"
 
 
 rule train_actuation:
@@ -75,7 +75,7 @@ rule train_actuation:
         "physface train-actuation {params.identities} --config '{params.config}' --seed {params.seed}"
         " --threads {threads} --device {params.device} --out-model {output.model} --out-meta {output.meta} --out-log {output.log_json}"
         " --out-curve {output.curve} --out-bases {output.bases}"
-        " --checkpoint {params.checkpoint} --no-progress 2> {log}"
+        " --checkpoint {params.checkpoint} -v --no-progress 2> {log}"
 
 
 # Fine-tuning with differentiable collision (paper Fig. 16): the inference model trained further with every
@@ -121,4 +121,4 @@ rule finetune_contact:
         " --threads {threads} --device {params.device} --init-model {input.init_model} --init-meta {input.init_meta}"
         " --out-model {output.model} --out-meta {output.meta} --out-log {output.log_json}"
         " --out-curve {output.curve} --out-bases {output.bases}"
-        " --checkpoint {params.checkpoint} --no-progress 2> {log}"
+        " --checkpoint {params.checkpoint} -v --no-progress 2> {log}"

@@ -28,4 +28,4 @@ rule voxelize:
     shell:
         "physface voxelize --face {input.face} --skull {input.skull} --mandible {input.mandible}"
         " --config '{params.config}' --out-hexmesh {output.hexmesh} --out-embedding {output.embedding}"
-        " --out-vtu {output.vtu} --out-report {output.report} --no-progress 2> {log}"
+        " --out-vtu {output.vtu} --out-report {output.report} -v --no-progress 2> {log}"

@@ -77,6 +77,19 @@ def identity_options(func):
     return func
 
 
+def parse_model(spec: str) -> tuple[str, str]:
+    """(name, path) of a ``--model NAME=model.pt``; the file must exist."""
+    from pathlib import Path
+
+    name, sep, path = spec.partition("=")
+    if not sep or not name or not path:
+        raise click.BadParameter(f"{spec!r}: give NAME=model.pt (e.g. CSWL=results/all/train_actuation/CSWL/model.pt)",
+                                 param_hint="--model")  # fmt: skip
+    if not Path(path).is_file():
+        raise click.BadParameter(f"{path}: file not found", param_hint="--model")
+    return name, path
+
+
 @click.command("evaluate")
 @identity_options
 @click.option("--model", "models", multiple=True, required=True, help="NAME=model.pt (repeat per trained model).")
@@ -107,7 +120,7 @@ def command(identities, hexmesh, embedding, capture, test, meta, weights, mappin
 
     data, cross, rigs = load_inputs(identities, hexmesh, embedding, capture, test, meta, weights, mapping,
                                     mapping_meta, expressions, transfer_truth, retarget_truth)  # fmt: skip
-    if len(models) != len(model_metas) or any("=" not in m for m in models):
-        raise click.BadParameter("give NAME=model.pt for each --model and one --model-meta each", param_hint="--model")
-    parsed = [(m.split("=", 1)[0], m.split("=", 1)[1], mm) for m, mm in zip(models, model_metas)]
+    if len(models) != len(model_metas):
+        raise click.BadParameter("give one --model-meta per --model", param_hint="--model-meta")
+    parsed = [(*parse_model(m), mm) for m, mm in zip(models, model_metas)]
     run_evaluation(parsed, data, out_dir, device=device, seed=seed, progress=progress, truth=cross, rigs=rigs)

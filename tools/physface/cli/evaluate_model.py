@@ -10,14 +10,14 @@ from .options import IN_FILE, OUT_DIR, common_options
 
 @click.command("evaluate-model")
 @identity_options
-@click.option("--model", required=True, type=IN_FILE, help="Trained model.pt.")
+@click.option("--model", "model_spec", required=True,
+              help="NAME=model.pt: the model's name in the tables (e.g. CSWL, single-id0) and its file, as evaluate.")
 @click.option("--model-meta", required=True, type=IN_FILE, help="Its model.json.")
-@click.option("--name", required=True, help="The model's name in the tables (e.g. CSWL, single-id0).")
 @click.option("--out-dir", required=True, type=OUT_DIR, help="Output folder.")
 @click.option("--threads", type=int, default=1, show_default=True, help="Torch CPU threads.")
 @common_options(seed=False)
 def command(identities, hexmesh, embedding, capture, test, meta, weights, mapping, mapping_meta, expressions,
-            transfer_truth, retarget_truth, model, model_meta, name, out_dir, threads, device, progress):  # fmt: skip
+            transfer_truth, retarget_truth, model_spec, model_meta, out_dir, threads, device, progress):  # fmt: skip
     """Evaluate one trained model (what `physface evaluate` does per model), for `physface evaluate-report`.
 
     Writes evaluation.npz (frame_errors: per test frame of its training identities [mm]; codes, labels: the
@@ -27,13 +27,16 @@ def command(identities, hexmesh, embedding, capture, test, meta, weights, mappin
     Example:
 
     \b
-        physface evaluate-model --identity id0 --hexmesh ... --model results/all/train_actuation/CSWL/model.pt \\
-            --model-meta results/all/train_actuation/CSWL/model.json --name CSWL \\
+        physface evaluate-model --identity id0 --hexmesh ... --model CSWL=results/all/train_actuation/CSWL/model.pt \\
+            --model-meta results/all/train_actuation/CSWL/model.json \\
             --out-dir results/all/evaluate/models/CSWL
     """
     import torch
 
     from ..evaluate import evaluate_model, save_model_evaluation
+    from .evaluate import parse_model
+
+    name, model = parse_model(model_spec)
 
     torch.set_num_threads(threads)
 

@@ -7,7 +7,7 @@ import logging
 
 import click
 
-from .options import IN_FILE, OUT_FILE, common_options, config_option
+from .options import IN_FILE, OUT_FILE, common_options, config_option, say
 
 log = logging.getLogger("physface.inversion")
 
@@ -64,5 +64,5 @@ def command(hexmesh, embedding, capture, out_fit, out_report, config_json, mu, t
     if out_report:
         with atomic_path(out_report, suffix=".json") as tmp:
             tmp.write_text(json.dumps(report, indent=2) + "\n")
-    click.echo(f"fitted {report['n_frames']} frames: face {report['face_error_mm']:.4f} mm, "
-               f"{report['inverted_gauss_points']} inverted Gauss points -> {out_fit}", err=True)  # fmt: skip
+    say(f"fitted {report['n_frames']} frames: face {report['face_error_mm']:.4f} mm, "
+               f"{report['inverted_gauss_points']} inverted Gauss points -> {out_fit}")  # fmt: skip

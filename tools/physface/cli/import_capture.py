@@ -6,7 +6,7 @@ import logging
 
 import click
 
-from .options import OUT_DIR, common_options
+from .options import OUT_DIR, common_options, say
 
 log = logging.getLogger("physface.capture_import")
 
@@ -39,7 +39,7 @@ def command(folder, name, out_capture, progress):
     cap = read_capture_folder(folder, name=name)
     paths = cap.write(out_capture)
     r = cap.report
-    log.info("%s: %d vertices, %d expressions, mandible from %s (residual at most %.3f mm), %d lip vertices; wrote "
-             "%d files", name or folder, len(cap.face[0]), len(cap.expression_names),
-             r["expression_mandible"]["tracked_from"], r["expression_mandible"]["residual_mm_max"],
-             r["lip_mask"]["n_vertices"], len(paths))  # fmt: skip
+    m = r["expression_mandible"]
+    say(f"{name or folder}: {len(cap.face[0])} vertices, {len(cap.expression_names)} expressions, mandible from "
+        f"{m['tracked_from']} (residual at most {m['residual_mm_max']:.3f} mm), {r['lip_mask']['n_vertices']} lip "
+        f"vertices; wrote {len(paths)} files -> {out_capture}")

@@ -6,7 +6,7 @@ import logging
 
 import click
 
-from .options import IN_FILE, OUT_DIR, common_options, config_option
+from .options import IN_FILE, OUT_DIR, common_options, config_option, say
 
 log = logging.getLogger("physface.ict")
 
@@ -60,8 +60,9 @@ def command(facekit, bones, coeffs, coefficient_list, recordings, name, config_j
     cap = build_ict_capture(facekit, bones, coeffs, list(recordings), cfg, name=name, progress=progress)
     paths = cap.write(out_capture)
     r = cap.report
-    log.info("%s: %d vertices, %d expressions (mandible residual at most %.3f mm), bones %d outside the head, "
-             "face tissue median %.2f mm (generic %.2f), lip band %.2f mm; wrote %d files", name or "ict",
-             len(cap.face[0]), len(cap.expression_names), r["expression_mandible"]["residual_mm_max"],
-             r["bones"]["identity_fit"]["outside_after"], r["bones"]["face_tissue_median_mm"]["identity"],
-             r["bones"]["face_tissue_median_mm"]["generic"], r["lip_mask"]["band_mm"], len(paths))  # fmt: skip
+    b = r["bones"]
+    say(f"{name or 'ict'}: {len(cap.face[0])} vertices, {len(cap.expression_names)} expressions (mandible residual at "
+        f"most {r['expression_mandible']['residual_mm_max']:.3f} mm), bone vertices outside the head "
+        f"{b['identity_fit']['outside_after']}, face tissue median {b['face_tissue_median_mm']['identity']:.2f} mm "
+        f"(generic {b['face_tissue_median_mm']['generic']:.2f}), lip band {r['lip_mask']['band_mm']:.2f} mm, "
+        f"{r['rest_intersecting_triangles']} triangles intersecting at rest; wrote {len(paths)} files -> {out_capture}")

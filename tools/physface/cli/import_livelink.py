@@ -6,7 +6,7 @@ import logging
 
 import click
 
-from .options import IN_FILE, OUT_FILE, common_options
+from .options import IN_FILE, OUT_FILE, common_options, say
 
 log = logging.getLogger("physface.livelink")
 
@@ -60,5 +60,5 @@ def command(csv_path, meta, timecode_rate, out_weights, progress):
     if rec.head is not None:
         arrays.update(head_ypr_rad=rec.head, head_pose=head_transforms(rec.head))
     save_npz(out_weights, arrays)
-    click.echo(f"{len(W)} frames, {duration:.2f} s at {fps:.2f} fps, {len(names) - len(undriven)} of {len(names)} "
-               f"expressions driven, {len(dropped)} columns dropped -> {out_weights}", err=True)  # fmt: skip
+    say(f"{len(W)} frames, {duration:.2f} s at {fps:.2f} fps, {len(names) - len(undriven)} of {len(names)} "
+               f"expressions driven, {len(dropped)} columns dropped -> {out_weights}")  # fmt: skip

@@ -65,14 +65,25 @@ OUT_FILE = OutputPath()
 OUT_DIR = OutputPath(folder=True)
 
 
+_QUIET = [0]
+
+
 def _setup_logging(verbose: int, quiet: int) -> None:
-    level = logging.INFO - 10 * verbose + 10 * quiet
+    """Warnings and errors by default; -v adds the stages' INFO lines (with times), -vv DEBUG; -q errors only."""
+    level = logging.WARNING - 10 * verbose + 10 * quiet
+    _QUIET[0] = quiet - verbose
     logging.basicConfig(
         level=max(logging.DEBUG, min(logging.CRITICAL, level)),
-        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
+        format="%(asctime)s %(levelname)s %(name)s: %(message)s" if verbose else "%(levelname)s %(name)s: %(message)s",
         stream=sys.stderr,
         force=True,
     )
+
+
+def say(message: str) -> None:
+    """A command's one-line summary on stderr (silenced by -q)."""
+    if _QUIET[0] <= 0:
+        click.echo(message, err=True)
 
 
 def check_per_identity(identities, **lists) -> None:
@@ -114,8 +125,8 @@ def common_options(func=None, *, device: bool = True, seed: bool = True):
             click.echo(f"physface: internal error (exit {INTERNAL_ERROR}); the traceback above says where", err=True)
             sys.exit(INTERNAL_ERROR)
 
-    options = [click.option("-v", "--verbose", count=True, help="More log output (repeatable)."),
-               click.option("-q", "--quiet", count=True, help="Less log output (repeatable).")]  # fmt: skip
+    options = [click.option("-v", "--verbose", count=True, help="More log output: -v progress lines, -vv debugging."),
+               click.option("-q", "--quiet", count=True, help="Errors only: no warnings, no summary line.")]
     if device:
         options.append(click.option("--device", default="cpu", show_default=True,
                                     help="Torch device: cpu or cuda[:i]."))  # fmt: skip

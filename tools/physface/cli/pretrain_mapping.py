@@ -8,7 +8,7 @@ from contextlib import ExitStack
 
 import click
 
-from .options import IN_FILE, OUT_FILE, common_options, config_option
+from .options import IN_FILE, OUT_FILE, common_options, config_option, say
 
 log = logging.getLogger("physface.pretrain_mapping")
 
@@ -79,10 +79,9 @@ def command(face, skull, mandible, template, out_model, out_meta, out_report, co
         tmp_meta.write_text(json.dumps(meta, indent=2) + "\n")
         tmp_rep.write_text(json.dumps(report, indent=2) + "\n")
     bone = report["bone_error_mm"]
-    click.echo(
+    say(
         f"face error {report['face_error_mm']['mean']:.4f} mm mean / {report['face_error_mm']['max']:.4f} max"
         + (f", bone {bone['mean']:.4f} / {bone['max']:.4f}" if bone else "")
         + f", elastic {report['elastic_residual_mean']:.4g}, folds {report['fold_fraction']:.3g}, "
-        f"{report['seconds']:.1f} s -> {out_model}",
-        err=True,
+        f"{report['seconds']:.1f} s -> {out_model}"
     )

@@ -8,7 +8,7 @@ from contextlib import ExitStack
 
 import click
 
-from .options import IN_FILE, OUT_FILE, common_options, config_option
+from .options import IN_FILE, OUT_FILE, common_options, config_option, say
 
 log = logging.getLogger("physface.project_blendshapes")
 
@@ -74,8 +74,7 @@ def command(face, expressions, train, test, meta, out_weights, out_report, confi
         r = report["splits"][s]
         log.info("%s: %d frames, rig error %.4f mm (max frame %.4f mm), %d iterations",
                  s, r["n_frames"], r["rig_error_mm"], r["max_residual_mm"], r["iterations"])  # fmt: skip
-    click.echo(
+    say(
         f"rig error train {report['splits']['train']['rig_error_mm']:.4f} mm, "
-        f"test {report['splits']['test']['rig_error_mm']:.4f} mm -> {out_weights}",
-        err=True,
+        f"test {report['splits']['test']['rig_error_mm']:.4f} mm -> {out_weights}"
     )

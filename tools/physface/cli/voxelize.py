@@ -8,7 +8,7 @@ from dataclasses import asdict
 
 import click
 
-from .options import COUNT, IN_FILE, OUT_FILE, common_options, config_option
+from .options import COUNT, IN_FILE, OUT_FILE, common_options, config_option, say
 
 
 @click.command("voxelize")
@@ -106,8 +106,7 @@ def command(
         if out_report:
             tmp_rep = stack.enter_context(atomic_path(out_report, suffix=".json"))
             tmp_rep.write_text(json.dumps({"config": asdict(config), **report.to_dict()}, indent=2) + "\n")
-    click.echo(
+    say(
         f"{report.n_cells} cells, {report.n_hexes} hexes ({report.n_virtual_copies} virtual copies), "
-        f"{report.n_nodes} nodes -> {out_hexmesh}",
-        err=True,
+        f"{report.n_nodes} nodes -> {out_hexmesh}"
     )
