@@ -25,10 +25,12 @@ PHYSFACE = shutil.which("physface", path=os.path.dirname(sys.executable)) or "ph
 TASKS = {"press": ["--jaw-close-deg", "8.0"], "friction": ["--friction", "0.5", "--jaw-close-deg", "8.0"]}
 
 
-def infer_command(exe: str, root: Path, ident: str, model: str, frames: int, extra: list[str], band, out: Path):
+def infer_command(exe: str, root: Path, ident: str, model: str, frames: int, extra: list[str], band, out: Path,
+                  preconditioner: str | None = None):  # fmt: skip
     r = root / "results" / ident
     m = root / "results/all/train_actuation" / model
-    contact = {"dhat_mm": 0.2, "rtol": 1e-5, **({} if band == "former" else {"band_mm": band})}
+    contact = {"dhat_mm": 0.2, "rtol": 1e-5, **({} if band == "former" else {"band_mm": band}),
+               **({"preconditioner": preconditioner} if preconditioner else {})}
     config = {"batch": 8, "contact": contact}
     return [
         exe, "infer", "--model", str(m / "model.pt"), "--model-meta", str(m / "model.json"), "--identity", ident,
@@ -59,21 +61,28 @@ def whole_surface_hits(anim: Path) -> int:
 @click.option("--model", default="CSWL", show_default=True)
 @click.option("--frames", default=30, show_default=True)
 @click.option("--out", required=True, type=click.Path(file_okay=False))
-def main(root, identities, bands, model, frames, out, physface_exe):
+@click.option("--task", "tasks", multiple=True, type=click.Choice(sorted(TASKS)), help="Tasks [default: all].")
+@click.option("--preconditioner", "preconditioners", multiple=True, type=click.Choice(["contact", "elastic"]),
+              help="contact.preconditioner values to compare [default: the config's].")
+def main(root, identities, bands, model, frames, out, physface_exe, tasks, preconditioners):
     exe = physface_exe or PHYSFACE
     root, out = Path(root), Path(out)
     rows = []
     env = {**os.environ, "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
     for ident in identities:
         for task, extra in TASKS.items():
-            for b in bands:
+            if tasks and task not in tasks:
+                continue
+            for b, pre in [(b, p) for b in bands for p in (preconditioners or [None])]:
                 band = None if b.lower() == "none" else b.lower() if b.lower() == "former" else float(b)
-                folder = out / f"{ident}-{task}-band{b}"
+                folder = out / (f"{ident}-{task}-band{b}" + (f"-{pre}" if pre else ""))
                 t0 = time.perf_counter()
-                subprocess.run(infer_command(exe, root, ident, model, frames, extra, band, folder), check=True, env=env)
+                subprocess.run(infer_command(exe, root, ident, model, frames, extra, band, folder, pre), check=True,
+                               env=env)  # fmt: skip
                 wall = time.perf_counter() - t0
                 rep = json.loads((folder / "report.json").read_text())
-                rows.append({"identity": ident, "task": task, "band_mm": band, "wall_s": round(wall, 1),
+                rows.append({"identity": ident, "task": task, "band_mm": band, "preconditioner": pre,
+                             "wall_s": round(wall, 1),
                              "ipc_s_per_frame": rep["ipc"]["seconds_per_frame"],
                              "ipc_iterations": float(np.load(folder / "anim.npz")["stat_iterations"].mean()),
                              "ipc_intersecting": rep["ipc"]["intersecting_frames"],

@@ -55,10 +55,17 @@ class ContactConfig:
     skin just outside the mask and the mouth's lining behind the lips, which the lips reach when the jaw closes,
     are in the barrier too; None: the whole face surface. Measured on the default press example: at 10 mm 13 of
     30 frames still intersect (the lining 10-12 mm from the mask), at 20 mm none."""
+    preconditioner: str = "contact"
+    """Of the conjugate gradients of each Newton direction: ``contact`` factors the elastic matrix plus the
+    barrier's and friction's (PSD-projected) Hessian on the proxy each iteration with contacts, so the stiff
+    contact terms are in it; ``elastic`` reuses the simulator's factorization alone (no factorization per
+    iteration, many more CG iterations against stiff contacts)."""
 
     @classmethod
     def from_dict(cls, d: dict | None) -> ContactConfig:
         cfg = build_config(cls, d, "contact")
+        if cfg.preconditioner not in ("contact", "elastic"):
+            raise ValueError(f"preconditioner must be contact or elastic, got {cfg.preconditioner!r}")
         if not cfg.dhat_mm > 0 or not cfg.max_step_mm > 0 or cfg.max_iter < 1:
             raise ValueError("dhat_mm and max_step_mm must be positive and max_iter >= 1")
         if cfg.band_mm is not None and not cfg.band_mm >= 0:
@@ -404,10 +411,28 @@ class ContactSolver:
         out[self.free] = lam
         return out, {"iterations": its, "residual": rel, "converged": bool(rel <= rtol)}
 
-    def _pcg(self, eq: Equilibrium, HB: sp.spmatrix, b: np.ndarray, rtol: float, max_iter: int):
-        """PCG on (K - Delta + Wc^T HB Wc) d = b (free DOFs, (n_free,3)) with the prefactored K as preconditioner.
-        Stops at ||r|| <= rtol ||b||, or on negative curvature (keeping the iterate so far, or the preconditioned
-        right-hand side when there is none). Returns (d, iterations, relative residual)."""
+    def _contact_preconditioner(self, HB: sp.spmatrix):
+        """r (n_free,3) -> M^-1 r with M = K (x) I3 + (Wc (x) I3)^T HB (Wc (x) I3) on the free DOFs, factored
+        (the elastic matrix and the contact's PSD-projected Hessian; M lacks only H's projection term)."""
+        from .linsolve import Factor
+
+        sim = self.sim
+        if not hasattr(self, "_K3"):
+            I3 = sp.identity(3, format="csr")
+            self._K3 = sp.kron(sim.K_ff_scipy, I3, format="csc")
+            self._Wf3 = sp.kron(self.Wc[:, self.free], I3, format="csr")
+        M = (self._K3 + (self._Wf3.T @ sp.csr_matrix(HB) @ self._Wf3)).tocsc()
+        f = Factor(M, device=sim.device)
+
+        def apply(r: np.ndarray) -> np.ndarray:
+            return f.solve(torch.as_tensor(r.reshape(-1, 1), device=sim.device)).cpu().numpy().reshape(r.shape)
+
+        return apply
+
+    def _pcg(self, eq: Equilibrium, HB: sp.spmatrix, b: np.ndarray, rtol: float, max_iter: int, Minv=None):
+        """PCG on (K - Delta + Wc^T HB Wc) d = b (free DOFs, (n_free,3)), preconditioned by ``Minv`` (r -> M^-1 r)
+        or the prefactored K. Stops at ||r|| <= rtol ||b||, or on negative curvature (keeping the iterate so far,
+        or the preconditioned right-hand side when there is none). Returns (d, iterations, relative residual)."""
         sim, free = self.sim, self.free
 
         def H(v: np.ndarray) -> np.ndarray:
@@ -420,6 +445,8 @@ class ContactSolver:
             return out
 
         def Kinv(r: np.ndarray) -> np.ndarray:
+            if Minv is not None:
+                return Minv(r)
             return sim._solve(torch.as_tensor(r, device=sim.device)[None])[0].cpu().numpy()
 
         d = np.zeros_like(b)
@@ -447,8 +474,10 @@ class ContactSolver:
         return d, max_iter, rel
 
     def _newton_direction(self, eq: Equilibrium, HB: sp.spmatrix, g: np.ndarray, forcing: float) -> np.ndarray:
-        """Truncated PCG on (K - Delta + Wc^T HB Wc) d = -g (free DOFs, (n_free,3)), K^-1 preconditioner."""
-        return self._pcg(eq, HB, -g, forcing, self.config.cg_max_iter)[0]
+        """Truncated PCG on (K - Delta + Wc^T HB Wc) d = -g (free DOFs, (n_free,3)); the contact-aware factorization
+        as preconditioner where contacts are active (config.preconditioner), else K^-1."""
+        Minv = self._contact_preconditioner(HB) if HB.nnz and self.config.preconditioner == "contact" else None
+        return self._pcg(eq, HB, -g, forcing, self.config.cg_max_iter, Minv)[0]
 
 
 def solve_sequence(solver: ContactSolver, frames, T: int, x0: np.ndarray, raise_on_failure: bool = True,
