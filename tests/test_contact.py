@@ -73,7 +73,15 @@ def test_friction_drags_the_other_block_along():
         assert all(s.converged for s in stats) and not solver.has_intersections(x[1])
         face_b = W[8:] @ (x[1] - x[0])  # block B's vertices between the frames
         slide[mu] = float(np.abs(face_b[:, 1]).max())
-    assert slide[0.8] > 1.5 * slide[0.0] + 1e-3, slide
+        if mu > 0:  # the elastic-only preconditioner: the same drag (the symmetric push has no unique equilibrium:
+            # the two land 0.15 mm apart), in more Newton iterations than the contact-aware one
+            other = ContactSolver(sim, W, faces, ContactConfig(dhat_mm=0.1, rtol=1e-6, friction=mu,
+                                                               preconditioner="elastic"))  # fmt: skip
+            xe, se = solve_sequence(other, lambda t: (seq[t : t + 1], None), len(seq), sim.mesh.nodes)
+            assert all(s.converged for s in se) and not other.has_intersections(xe[1])
+            slide["elastic"] = float(np.abs((W[8:] @ (xe[1] - xe[0]))[:, 1]).max())
+            assert sum(s.iterations for s in stats) <= sum(s.iterations for s in se), (stats, se)
+    assert min(slide[0.8], slide["elastic"]) > 1.5 * slide[0.0] + 1e-3, slide
 
 
 def test_contact_adjoint_matches_finite_differences():

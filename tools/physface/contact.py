@@ -55,17 +55,19 @@ class ContactConfig:
     skin just outside the mask and the mouth's lining behind the lips, which the lips reach when the jaw closes,
     are in the barrier too; None: the whole face surface. Measured on the default press example: at 10 mm 13 of
     30 frames still intersect (the lining 10-12 mm from the mask), at 20 mm none."""
-    preconditioner: str = "contact"
+    preconditioner: str = "auto"
     """Of the conjugate gradients of each Newton direction: ``contact`` factors the elastic matrix plus the
     barrier's and friction's (PSD-projected) Hessian on the proxy each iteration with contacts, so the stiff
     contact terms are in it; ``elastic`` reuses the simulator's factorization alone (no factorization per
-    iteration, many more CG iterations against stiff contacts)."""
+    iteration, more CG and Newton iterations against stiff contacts); ``auto``: contact with friction, else
+    elastic. Measured on the default press example with friction 0.5: 5.75 s per frame (18.6 Newton iterations)
+    against 6.62 (26.5); without friction 2.01 against 1.86 s (7.0 against 15.7 iterations)."""
 
     @classmethod
     def from_dict(cls, d: dict | None) -> ContactConfig:
         cfg = build_config(cls, d, "contact")
-        if cfg.preconditioner not in ("contact", "elastic"):
-            raise ValueError(f"preconditioner must be contact or elastic, got {cfg.preconditioner!r}")
+        if cfg.preconditioner not in ("auto", "contact", "elastic"):
+            raise ValueError(f"preconditioner must be auto, contact or elastic, got {cfg.preconditioner!r}")
         if not cfg.dhat_mm > 0 or not cfg.max_step_mm > 0 or cfg.max_iter < 1:
             raise ValueError("dhat_mm and max_step_mm must be positive and max_iter >= 1")
         if cfg.band_mm is not None and not cfg.band_mm >= 0:
@@ -476,7 +478,10 @@ class ContactSolver:
     def _newton_direction(self, eq: Equilibrium, HB: sp.spmatrix, g: np.ndarray, forcing: float) -> np.ndarray:
         """Truncated PCG on (K - Delta + Wc^T HB Wc) d = -g (free DOFs, (n_free,3)); the contact-aware factorization
         as preconditioner where contacts are active (config.preconditioner), else K^-1."""
-        Minv = self._contact_preconditioner(HB) if HB.nnz and self.config.preconditioner == "contact" else None
+        pre = self.config.preconditioner
+        if pre == "auto":
+            pre = "contact" if self.config.friction > 0 else "elastic"
+        Minv = self._contact_preconditioner(HB) if HB.nnz and pre == "contact" else None
         return self._pcg(eq, HB, -g, forcing, self.config.cg_max_iter, Minv)[0]
 
 
