@@ -280,3 +280,17 @@ def test_quiet_and_verbose(tmp_path):
     assert "2 expressions" in runs[""] and "INFO" not in runs[""]
     assert runs["-q"] == ""
     assert "INFO" in runs["-v"] and "2 expressions" in runs["-v"]
+
+
+def test_an_ict_basis_of_chosen_and_summed_expressions():
+    from physface.ict import FaceKit, capture_basis
+
+    rng = np.random.default_rng(1)
+    E = rng.normal(size=(3, 5, 3))
+    kit = FaceKit(np.zeros((5, 3)), np.zeros((0, 3), int), np.zeros((0, 5, 3)), ["jawOpen", "press_L", "press_R"], E)
+    names, D = capture_basis(kit, ["press=press_L+press_R", "jawOpen"])
+    assert names == ["press", "jawOpen"]
+    np.testing.assert_allclose(D, [E[1] + E[2], E[0]])
+    assert capture_basis(kit, None)[0] == kit.expression_names
+    with pytest.raises(InputError, match="press_M"):
+        capture_basis(kit, ["press=press_L+press_M"])

@@ -54,6 +54,11 @@ class ICTConfig:
     """ArtiSynth meshes merged into the skull (the upper bone)."""
     mandible_part: str = "jaw.obj"
     """ArtiSynth mesh of the mandible."""
+    expressions: tuple | None = None
+    """The capture's static expressions (its blendshape basis), in this order: FaceKit names, or ``name=a+b``
+    for the sum of FaceKit expressions a and b (e.g. ``mouthPress=mouthPress_L+mouthPress_R``, to match another
+    data set's unsided names); None: all 53. The performances are driven by all 53 either way, so a smaller basis
+    leaves a linear-rig residual, as a real capture does."""
 
     @classmethod
     def from_dict(cls, d: dict | None) -> ICTConfig:
@@ -64,7 +69,8 @@ class ICTConfig:
             raise ValueError("fps > 0, max_frames_per_recording >= 1 and test_recordings >= 0 are required")
         if not (cfg.lip_band_mm > 0 and cfg.bone_margin_mm >= 0):
             raise ValueError("lip_band_mm > 0 and bone_margin_mm >= 0 are required")
-        return replace(cfg, skull_parts=tuple(cfg.skull_parts))  # a YAML list -> the frozen tuple
+        return replace(cfg, skull_parts=tuple(cfg.skull_parts),
+                       expressions=None if cfg.expressions is None else tuple(cfg.expressions))  # fmt: skip
 
 
 @dataclass
@@ -98,6 +104,26 @@ def read_facekit(folder, n_modes: int) -> FaceKit:
         np.zeros((0,) + V0.shape)  # fmt: skip
     E = np.stack([delta(folder / f"{n}.obj") for n in names])
     return FaceKit(V0, F, modes, list(names), E)
+
+
+def capture_basis(kit: FaceKit, specs) -> tuple[list[str], np.ndarray]:
+    """(names, expression deltas (K,V,3)) of the capture's basis from ICTConfig.expressions (None: the FaceKit's)."""
+    if specs is None:
+        return list(kit.expression_names), kit.expressions
+    names, deltas = [], []
+    index = {n: k for k, n in enumerate(kit.expression_names)}
+    for spec in specs:
+        name, sep, parts = str(spec).partition("=")
+        parts = parts.split("+") if sep else [name]
+        missing = [q for q in parts if q.strip() not in index]
+        if missing or not name:
+            raise InputError(None, f"import_ict.expressions: {spec!r} names {missing or 'nothing'}, not FaceKit "
+                                   f"expressions ({', '.join(kit.expression_names[:4])}, ...)")  # fmt: skip
+        names.append(name.strip())
+        deltas.append(sum(kit.expressions[index[q.strip()]] for q in parts))
+    if len(set(names)) != len(names):
+        raise InputError(None, f"import_ict.expressions: names repeat ({names})")
+    return names, np.stack(deltas)
 
 
 def region_mesh(V: np.ndarray, F: np.ndarray, lo_hi) -> tuple[np.ndarray, np.ndarray]:
@@ -220,10 +246,11 @@ def build_ict_capture(facekit_dir, bones_dir, coefficients, recordings, cfg: ICT
 
     # expressions and their mandible (lower-teeth Kabsch)
     teeth = slice(*LOWER_TEETH)
-    E_full = Vid[None] + kit.expressions
+    names, deltas = capture_basis(kit, cfg.expressions)
+    E_full = Vid[None] + deltas
     mand_k, res_k = ci.track_rigid(Vid[teeth], E_full[:, teeth])
     rep["expression_mandible"] = {"tracked_from": "the lower teeth (Kabsch)",
-                                  "residual_mm": dict(zip(kit.expression_names, res_k.round(4).tolist())),
+                                  "residual_mm": dict(zip(names, res_k.round(4).tolist())),
                                   "residual_mm_max": float(res_k.max())}  # fmt: skip
 
     # bones: fitted into the generic head, warped onto this identity
@@ -239,10 +266,10 @@ def build_ict_capture(facekit_dir, bones_dir, coefficients, recordings, cfg: ICT
                     "face_tissue_median_mm": {"generic": float(np.median(th_g)), "identity": float(np.median(th_i))}}
 
     # jaw hinge from the jaw opening's screw axis, near the fitted condyles
-    hinge = ci.hinge_from_expressions(kit.expression_names, mand_k, np.array([0.0, 0.0, 1.0]), bones["condyles"])
+    hinge = ci.hinge_from_expressions(names, mand_k, np.array([0.0, 0.0, 1.0]), bones["condyles"])
     frame = ci.jaw_frame(hinge["origin"], hinge["axis"], np.array([0.0, 0.0, 1.0]))
-    generic_mand = ci.track_rigid(kit.neutral[teeth], (kit.neutral[None] + kit.expressions)[:, teeth])[0]
-    g_hinge = ci.hinge_from_expressions(kit.expression_names, generic_mand, np.array([0.0, 0.0, 1.0]),
+    generic_mand = ci.track_rigid(kit.neutral[teeth], (kit.neutral[None] + deltas)[:, teeth])[0]
+    g_hinge = ci.hinge_from_expressions(names, generic_mand, np.array([0.0, 0.0, 1.0]),
                                         generic["condyles"])  # fmt: skip
     rep["jaw_hinge"] = {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in hinge.items()}
 
@@ -250,7 +277,7 @@ def build_ict_capture(facekit_dir, bones_dir, coefficients, recordings, cfg: ICT
     V, F = region_mesh(Vid, kit.faces, TISSUE)
     Ffa = kit.faces[(kit.faces < FACE_AREA[1]).all(axis=1)]
     loops = ci.boundary_loops(Ffa)
-    motion = np.linalg.norm(kit.expressions[kit.expression_names.index(hinge["expression"]), : FACE_AREA[1]], axis=1)
+    motion = np.linalg.norm(deltas[names.index(hinge["expression"]), : FACE_AREA[1]], axis=1)
     loop = max(loops, key=lambda lp: motion[lp].mean())
     lips, band = ci.safe_lip_mask(V, F, loop, cfg.lip_band_mm)
     rep["lip_mask"] = {"from": "the mouth's boundary loop of the face area", "loop_vertices": len(loop),
@@ -277,7 +304,7 @@ def build_ict_capture(facekit_dir, bones_dir, coefficients, recordings, cfg: ICT
     template = {"face_vertices": Vg, "skull_vertices": generic["skull"][0], "mandible_vertices": generic["mandible"][0],
                 "jaw_origin": g_hinge["origin"], "jaw_axis": g_hinge["axis"]}  # fmt: skip
     cap = ci.Capture(face=(V, F), skull=bones["skull"], mandible=bones["mandible"], template=template,
-                     expression_names=list(kit.expression_names), expressions_face=E_full[:, TISSUE[0] : TISSUE[1]],
+                     expression_names=names, expressions_face=E_full[:, TISSUE[0] : TISSUE[1]],
                      expressions_mandible=mand_k, lip_mask=lips, jaw_frame=frame, fps=cfg.fps, splits=splits,
                      report=rep)  # fmt: skip
     cap.check(facekit_dir)

@@ -239,6 +239,12 @@ properties:
       bone_margin_mm: {type: number, minimum: 0}
       skull_parts: {type: array, items: {type: string}}
       mandible_part: {type: string}
+      expressions:
+        description: >-
+          The capture's static expressions - FaceKit names, or name=a+b for a sum (to match another data set's
+          names); null - all 53.
+        type: [array, "null"]
+        items: {type: string}
   synth:
     description: Synthetic identities with ground truth (physface synth; SynthConfig).
     type: object
