@@ -26,4 +26,7 @@ voxelize:
 
 experiments:
   variants: [CSWL]
-  cross_identity: []
+  cross_identity: []              # no synthetic truth: no style-transfer / retargeting scores
+  infer:
+    frames: 20                    # first test frames of the transfer, retarget and effect examples
+    reconstruct_frames: 30        # first test frames reconstructed
