@@ -1,6 +1,7 @@
-# A real-data reproduction: three ICT-FaceKit identities driven by Live Link Face recordings, a short schedule.
-# snakemake --cores 2 --configfile workflow/configs/ict.yaml --config data=../shared/data   (paths below: edit to
-# where ICT-FaceKit and the ArtiSynth bones are; these are the shared data set's)
+# A real-data reproduction: three ICT-FaceKit identities driven by Live Link Face recordings.
+#   snakemake --cores 2 --configfile workflow/configs/ict.yaml --directory RUN_DIR
+# The data paths below are relative to RUN_DIR (here a folder beside the shared data set); edit them to where
+# ICT-FaceKit's FaceXModel folder, the ArtiSynth jaw bones and the Live Link recordings are.
 synth:
   identities:
     train: []
@@ -23,6 +24,10 @@ import_ict:
 
 voxelize:
   spacing_mm: 10.0
+
+infer:
+  allow_unconverged: true         # ICT's mouth holds ~400 contacts within the 20 mm band: frames that miss the
+                                  # contact tolerance in 100 iterations are kept and counted as unconverged
 
 experiments:
   variants: [CSWL]
