@@ -211,3 +211,41 @@ def test_the_snakemake_report_holds_table1_and_the_videos_and_opens_in_a_browser
                          timeout=180).stdout  # fmt: skip
     for category in ("Table 1", "Videos", "Inference", "Training curves", "Identities"):
         assert category in dom, category
+
+
+def _help_example(command: str) -> str:
+    """The Example block of a command's --help (its lines indented under 'Example:'), as a shell script."""
+    exe = shutil.which("physface", path=os.path.dirname(sys.executable)) or "physface"
+    text = subprocess.run([exe, command, "--help"], capture_output=True, text=True, check=True).stdout
+    lines = text.splitlines()
+    start = next(i for i, line in enumerate(lines) if line.strip() == "Example:") + 1
+    block = []
+    for line in lines[start:]:
+        if line.strip() and not line.startswith("      "):
+            break
+        block.append(line[6:])
+    return "\n".join(block).strip() + "\n"
+
+
+# the examples that run on the tiny DAG's files as they are (in a copy of its results), with what makes them quick
+EXAMPLES = {
+    "fit-lattice": {}, "project-blendshapes": {},
+    "train-actuation": {'"fit_steps": 1000': '"fit_steps": 4, "steps": 2'}, "evaluate-model": {}, "evaluate": {}, "evaluate-report": {}, "render-video": {}, "infer-summary": {},
+    "infer": {"--out-dir": "--frames 3 --out-dir"},
+}  # fmt: skip
+
+
+@pytest.mark.parametrize("command", sorted(EXAMPLES))
+def test_the_help_examples_run(run, tmp_path, command):
+    """Each command's --help example, pasted into a shell in a copy of the tiny DAG's folder, exits 0."""
+    shutil.copytree(run / "results", tmp_path / "results")
+    script = _help_example(command)
+    assert "..." not in script, script
+    for old, new in EXAMPLES[command].items():
+        assert old in script, (command, old)
+        script = script.replace(old, new, 1)
+    env = {**os.environ, "PATH": os.path.dirname(sys.executable) + os.pathsep + os.environ.get("PATH", ""),
+           "OMP_NUM_THREADS": "1"}  # fmt: skip
+    proc = subprocess.run(["bash", "-euo", "pipefail", "-c", script], cwd=tmp_path, capture_output=True, text=True,
+                          env=env, timeout=900)  # fmt: skip
+    assert proc.returncode == 0, f"{script}\n{proc.stderr[-3000:]}"

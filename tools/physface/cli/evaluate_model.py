@@ -27,9 +27,14 @@ def command(identities, hexmesh, embedding, capture, test, meta, weights, mappin
     Example:
 
     \b
-        physface evaluate-model --identity id0 --hexmesh ... --model CSWL=results/all/train_actuation/CSWL/model.pt \\
-            --model-meta results/all/train_actuation/CSWL/model.json \\
-            --out-dir results/all/evaluate/models/CSWL
+        args=(); for i in id0 id1 id2; do r=results/$i; args+=(--identity $i \\
+            --hexmesh $r/voxelize/hexmesh.npz --embedding $r/voxelize/embedding.npz \\
+            --capture $r/capture/train.npz --meta $r/capture/meta.npz \\
+            --weights $r/project_blendshapes/weights.npz --mapping $r/pretrain_mapping/mapping.pt \\
+            --mapping-meta $r/pretrain_mapping/mapping.json \\
+            --test $r/capture/test.npz --expressions $r/capture/expressions.npz); done
+        physface evaluate-model "${args[@]}" --model CSWL=results/all/train_actuation/CSWL/model.pt \\
+            --model-meta results/all/train_actuation/CSWL/model.json --out-dir results/all/evaluate/models/CSWL
     """
     import torch
 

@@ -22,8 +22,10 @@ def command(identities, weights, model_results, out_dir, seed, progress):
     Example:
 
     \b
-        physface evaluate-report --identity id0 --weights results/id0/project_blendshapes/weights.npz ... \\
-            --model-results results/all/evaluate/models/CSWL --out-dir results/all/evaluate/main
+        args=(); for i in id0 id1 id2; do args+=(--identity $i --weights results/$i/project_blendshapes/weights.npz)
+        done
+        physface evaluate-report "${args[@]}" --model-results results/all/evaluate/models/CSWL \\
+            --out-dir results/all/evaluate/main
     """
     from ..evaluate import load_model_evaluation, write_report
     from ..io import load_npz

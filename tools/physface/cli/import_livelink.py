@@ -33,7 +33,12 @@ def command(csv_path, meta, timecode_rate, out_weights, progress):
     \b
         physface import-livelink --csv Happy.csv.gz --meta results/id0/capture/meta.npz \\
             --out results/id0/livelink/happy.npz
-        physface infer ... --weights results/id0/livelink/happy.npz --fps 60 --out-dir results/id0/infer/happy
+        r=results/id0; m=results/all/train_actuation/CSWL
+        physface infer --model $m/model.pt --model-meta $m/model.json --identity id0 \\
+            --hexmesh $r/voxelize/hexmesh.npz --embedding $r/voxelize/embedding.npz --meta $r/capture/meta.npz \\
+            --mapping $r/pretrain_mapping/mapping.pt --mapping-meta $r/pretrain_mapping/mapping.json \\
+            --expressions $r/capture/expressions.npz --style id0 --weights $r/livelink/happy.npz --fps 60 --ipc \\
+            --out-dir $r/infer/happy
     """
     import numpy as np
 

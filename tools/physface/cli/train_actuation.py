@@ -85,10 +85,16 @@ def command(identities, hexmesh, embedding, capture, meta, weights, mapping, map
     Example:
 
     \b
-        physface train-actuation --identity id0 --hexmesh results/id0/voxelize/hexmesh.npz ... \\
-            --identity id1 --hexmesh results/id1/voxelize/hexmesh.npz ... \\
-            --out-model results/all/train_actuation/CSWL/model.pt --out-meta .../model.json \\
-            --out-log .../train_log.json --checkpoint .../checkpoint.pt
+        args=(); for i in id0 id1 id2; do r=results/$i; args+=(--identity $i \\
+            --hexmesh $r/voxelize/hexmesh.npz --embedding $r/voxelize/embedding.npz \\
+            --capture $r/capture/train.npz --meta $r/capture/meta.npz \\
+            --weights $r/project_blendshapes/weights.npz --mapping $r/pretrain_mapping/mapping.pt \\
+            --mapping-meta $r/pretrain_mapping/mapping.json \\
+            --lattice-fit $r/fit_lattice/lattice_fit.npz --expressions $r/capture/expressions.npz); done
+        m=results/all/train_actuation/CSWL
+        physface train-actuation "${args[@]}" --config '{"fit_steps": 1000, "expression_basis": true}' \\
+            --out-model $m/model.pt --out-meta $m/model.json --out-log $m/train_log.json \\
+            --checkpoint $m/checkpoint.pt
     """
     import torch
 
