@@ -229,9 +229,9 @@ def _help_example(command: str) -> str:
 
 # the examples that run on the tiny DAG's files as they are (in a copy of its results), with what makes them quick
 EXAMPLES = {
-    "fit-lattice": {}, "project-blendshapes": {},
-    "train-actuation": {'"fit_steps": 1000': '"fit_steps": 4, "steps": 2'}, "evaluate-model": {}, "evaluate": {}, "evaluate-report": {}, "render-video": {}, "infer-summary": {},
-    "infer": {"--out-dir": "--frames 3 --out-dir"},
+    "fit-lattice": {}, "project-blendshapes": {}, "evaluate-model": {}, "evaluate": {}, "evaluate-report": {},
+    "render-video": {}, "infer-summary": {}, "infer": {"--out-dir": "--frames 3 --out-dir"},
+    "train-actuation": {'"fit_steps": 1000': '"fit_steps": 4, "steps": 2'},
 }  # fmt: skip
 
 
