@@ -23,8 +23,8 @@ def _csv(path, rows, extra=("HeadYaw", "HeadPitch", "HeadRoll")):
 
 
 def test_arkit_names_map_onto_the_rig_convention():
-    assert arkit_to_rig_names("MouthSmileLeft") == ["mouthSmile_L"]
-    assert arkit_to_rig_names("EyeBlinkRight") == ["eyeBlink_R"]
+    assert arkit_to_rig_names("MouthSmileLeft") == ["mouthSmile_L", "mouthSmile"]
+    assert arkit_to_rig_names("EyeBlinkRight") == ["eyeBlink_R", "eyeBlink"]
     assert arkit_to_rig_names("JawLeft") == ["jawLeft"] and arkit_to_rig_names("MouthRight") == ["mouthRight"]
     assert arkit_to_rig_names("BrowInnerUp") == ["browInnerUp", "browInnerUp_L", "browInnerUp_R"]
 
@@ -49,6 +49,21 @@ def test_a_recording_becomes_weights_times_and_head_poses(tmp_path):
     out = load_npz(tmp_path / "w.npz", required=("weights", "time_s", "fps", "head_pose"))
     np.testing.assert_allclose(out["weights"], W)
     assert float(out["fps"]) == pytest.approx(2 / 1.25)
+
+
+def test_sided_columns_drive_an_unsided_rig_expression_by_their_mean(tmp_path):
+    """A rig with one mouthSmile (as the synthetic identities' names): MouthSmileLeft and -Right average into it;
+    a rig with mouthSmile_L takes the left column alone."""
+    header = ["Timecode", "BlendshapeCount", "MouthSmileLeft", "MouthSmileRight", "JawOpen"]
+    rows = [["10:00:00:00.000", 3, 0.2, 0.6, 0.5], ["10:00:00:01.000", 3, 1.0, 0.0, 0.0]]
+    (tmp_path / "r.csv").write_text("\n".join([",".join(header)] + [",".join(map(str, r)) for r in rows]) + "\n")
+    rec = read_recording(tmp_path / "r.csv")
+    W, dropped, undriven = to_rig(rec, ["jawOpen", "mouthSmile"])
+    np.testing.assert_allclose(W, [[0.5, 0.4], [0.0, 0.5]])
+    assert dropped == [] and undriven == []
+    W, dropped, _ = to_rig(rec, ["mouthSmile_L", "jawOpen"])
+    np.testing.assert_allclose(W, [[0.2, 0.5], [1.0, 0.0]])
+    assert dropped == ["MouthSmileRight"]
 
 
 def test_bad_recordings_name_the_file_and_the_line(tmp_path):

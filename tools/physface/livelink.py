@@ -44,13 +44,14 @@ class Recording:
 
 def arkit_to_rig_names(arkit: str) -> list[str]:
     """The rig expression names an ARKit column may drive, most specific first: ``MouthSmileLeft ->
-    [mouthSmile_L]``, ``BrowInnerUp -> [browInnerUp, browInnerUp_L, browInnerUp_R]``, ``JawLeft -> [jawLeft]``."""
+    [mouthSmile_L, mouthSmile]`` (the unsided name for a rig without sides: it takes the mean of both columns),
+    ``BrowInnerUp -> [browInnerUp, browInnerUp_L, browInnerUp_R]``, ``JawLeft -> [jawLeft]``."""
     base = arkit[:1].lower() + arkit[1:]
     if arkit in _KEEP_SIDE:
         return [base]
     for side, tag in (("Left", "_L"), ("Right", "_R")):
         if base.endswith(side):
-            return [base[: -len(side)] + tag]
+            return [base[: -len(side)] + tag, base[: -len(side)]]
     return [base, base + "_L", base + "_R"]
 
 
@@ -120,17 +121,24 @@ def to_rig(rec: Recording, expression_names: list[str], path="recording") -> tup
     index = {n: k for k, n in enumerate(expression_names)}
     W = np.zeros((len(rec.weights), len(expression_names)))
     driven, dropped = set(), []
+    sided = {}  # unsided rig name -> the sided columns averaged into it
     for c, name in enumerate(rec.names):
         cand = arkit_to_rig_names(name)
         hit = [n for n in cand if n in index]
         if cand[0] in index:
-            hit = [cand[0]]  # the rig has the unsided name itself
+            hit = [cand[0]]  # the rig has the most specific name itself
+        elif name.endswith(("Left", "Right")) and hit:  # a sided column onto the rig's unsided expression
+            sided.setdefault(hit[0], []).append(c)
+            continue
         if not hit:
             dropped.append(name)
             continue
         for n in hit:
             W[:, index[n]] = rec.weights[:, c]
             driven.add(n)
+    for n, cols in sided.items():
+        W[:, index[n]] = rec.weights[:, cols].mean(axis=1)
+        driven.add(n)
     undriven = [n for n in expression_names if n not in driven]
     if not driven:
         raise InputError(path, f"none of its {len(rec.names)} ARKit columns names an expression of the rig "

@@ -23,7 +23,8 @@ def command(csv_path, meta, timecode_rate, out_weights, progress):
     """Turn a Live Link Face CSV into per-frame blendweights in the order of an identity's expressions.
 
     ARKit columns map onto the rig's ARKit-like names (MouthSmileLeft -> mouthSmile_L; JawLeft -> jawLeft; an
-    unsided BrowInnerUp or CheekPuff drives both _L and _R where the rig splits it); columns the rig lacks are
+    unsided BrowInnerUp or CheekPuff drives both _L and _R where the rig splits it; MouthPressLeft and -Right
+    drive a rig's unsided mouthPress with their mean); columns the rig lacks are
     dropped and rig expressions no column drives stay 0, both listed in the log and the output. Frame times come
     from the timecode, the head rotation columns become per-frame rigid transforms. The output drives `physface
     infer --weights` (key `weights`; give infer the recording's `fps`).
