@@ -71,11 +71,10 @@ def jaw_frame(origin: np.ndarray, axis: np.ndarray, forward: np.ndarray) -> np.n
     return M
 
 
-def hinge_from_expressions(names: list[str], mandible: np.ndarray, forward: np.ndarray, condyles=None) -> dict:
+def hinge_from_expressions(names: list[str], mandible: np.ndarray, condyles=None) -> dict:
     """The jaw hinge from the expressions' mandible transforms (K,4,4): the screw axis of the one that rotates the
     mandible most (the jaw opening), oriented so the opening rotates about +x with the chin going down, its point
     the closest to the condyles' midpoint when they are given. Returns origin, axis, the expression and angle."""
-    del forward  # the frame's z is set by jaw_frame
     angles = [np.linalg.norm(_rotvec(T)) for T in mandible]
     k = int(np.argmax(angles))
     if angles[k] < np.radians(2.0):
@@ -402,18 +401,6 @@ def _jsonable(x):
     raise TypeError(type(x))
 
 
-def mandible_tracks(track_rest: np.ndarray, track_frames: np.ndarray, what: str, report: dict, key: str):
-    """Mandible transforms (T,4,4) of frames from the tracked points' rigid fit; the residual goes to the report."""
-    T, res = track_rigid(track_rest, track_frames)
-    report[key] = {"tracked_from": what, "residual_mm_mean": float(res.mean()), "residual_mm_max": float(res.max())}
-    return T, res
-
-
-def check_scale_against(path, P, ref_path, ref, what):
-    """Mixed units between two meshes of one capture (mm against cm): InputError naming ``path``."""
-    check_same_scale(path, P, ref_path, ref, what)
-
-
 # ------------------------------------------------------------------------------------------- a capture folder
 
 FOLDER_KEYS = {"units", "neutral", "tissue_vertices", "expressions", "expression_names", "skull", "mandible",
@@ -584,7 +571,7 @@ def read_capture_folder(folder, name: str = "") -> Capture:
         rep["jaw_hinge"] = {"from": "capture.yaml"}
     else:
         try:
-            h = hinge_from_expressions(names, mand_k, forward)
+            h = hinge_from_expressions(names, mand_k)
         except ValueError as exc:
             raise InputError(where, str(exc)) from exc
         origin, axis = h["origin"], h["axis"]

@@ -235,8 +235,13 @@ def recording_weights(paths, names: list[str], fps: float, max_frames: int) -> l
 def build_ict_capture(facekit_dir, bones_dir, coefficients, recordings, cfg: ICTConfig, name: str = "",
                       progress: bool = False) -> ci.Capture:  # fmt: skip
     """One FaceKit identity as a capture (see the module docstring)."""
+    from tqdm.auto import tqdm
+
+    bar = tqdm(total=5, desc=f"import-ict {name}".strip(), unit="step", disable=not progress)
+    bar.set_postfix_str("FaceKit")
     n_modes = len(list(Path(facekit_dir).glob("identity[0-9][0-9][0-9].obj")))
     kit = read_facekit(facekit_dir, n_modes)
+    bar.update()
     c = read_coefficients(coefficients, len(kit.modes))
     if len(recordings) <= cfg.test_recordings:
         raise InputError(None, f"{len(recordings)} recording(s) given; test_recordings={cfg.test_recordings} leaves "
@@ -254,10 +259,15 @@ def build_ict_capture(facekit_dir, bones_dir, coefficients, recordings, cfg: ICT
                                   "residual_mm_max": float(res_k.max())}  # fmt: skip
 
     # bones: fitted into the generic head, warped onto this identity
+    bar.set_postfix_str("bones into the generic head")
     generic = fitted_generic_bones(kit, bones_dir, cfg)
+    bar.update()
+    bar.set_postfix_str("bones onto the identity")
     Vo_g, Fo = region_mesh(kit.neutral, kit.faces, OUTER)
     Vo_i, _ = region_mesh(Vid, kit.faces, OUTER)
     bones, brep = identity_bones(generic, Vo_g, Vo_i, Fo, cfg.bone_margin_mm)
+    bar.update()
+    bar.set_postfix_str("lip mask")
     face_area = np.zeros(len(Vo_g), bool)
     face_area[slice(*FACE_AREA)] = True
     th_g = ci.tissue_thickness(Vo_g, Fo, np.concatenate([generic["skull"][0], generic["mandible"][0]]), face_area)
@@ -266,11 +276,10 @@ def build_ict_capture(facekit_dir, bones_dir, coefficients, recordings, cfg: ICT
                     "face_tissue_median_mm": {"generic": float(np.median(th_g)), "identity": float(np.median(th_i))}}
 
     # jaw hinge from the jaw opening's screw axis, near the fitted condyles
-    hinge = ci.hinge_from_expressions(names, mand_k, np.array([0.0, 0.0, 1.0]), bones["condyles"])
+    hinge = ci.hinge_from_expressions(names, mand_k, bones["condyles"])
     frame = ci.jaw_frame(hinge["origin"], hinge["axis"], np.array([0.0, 0.0, 1.0]))
     generic_mand = ci.track_rigid(kit.neutral[teeth], (kit.neutral[None] + deltas)[:, teeth])[0]
-    g_hinge = ci.hinge_from_expressions(names, generic_mand, np.array([0.0, 0.0, 1.0]),
-                                        generic["condyles"])  # fmt: skip
+    g_hinge = ci.hinge_from_expressions(names, generic_mand, generic["condyles"])
     rep["jaw_hinge"] = {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in hinge.items()}
 
     # the tissue surface and the lip mask
@@ -280,6 +289,8 @@ def build_ict_capture(facekit_dir, bones_dir, coefficients, recordings, cfg: ICT
     motion = np.linalg.norm(deltas[names.index(hinge["expression"]), : FACE_AREA[1]], axis=1)
     loop = max(loops, key=lambda lp: motion[lp].mean())
     lips, band = ci.safe_lip_mask(V, F, loop, cfg.lip_band_mm)
+    bar.update()
+    bar.set_postfix_str("performances")
     rep["lip_mask"] = {"from": "the mouth's boundary loop of the face area", "loop_vertices": len(loop),
                        "band_mm": band, "n_vertices": int(lips.sum())}  # fmt: skip
 
@@ -308,4 +319,6 @@ def build_ict_capture(facekit_dir, bones_dir, coefficients, recordings, cfg: ICT
                      expressions_mandible=mand_k, lip_mask=lips, jaw_frame=frame, fps=cfg.fps, splits=splits,
                      report=rep)  # fmt: skip
     cap.check(facekit_dir)
+    bar.update()
+    bar.close()
     return cap
