@@ -476,7 +476,7 @@ def _frames(folder: Path, rel, scale, V0, F0, neutral_path, E_delta, names, wher
     return V0[None] + np.einsum("tk,kvc->tvc", W, E_delta), "blendweights through the linear rig"
 
 
-def read_capture_folder(folder, name: str = "") -> Capture:
+def read_capture_folder(folder, name: str = "", progress: bool = False) -> Capture:
     """A capture folder (its capture.yaml; data_layout.md) as a Capture: meshes checked (one topology, units,
     degenerate triangles, bones inside the head), the mandible tracked per expression and frame, the jaw hinge
     from the jaw opening, the lip mask from the mouth's boundary loop unless given."""
@@ -594,10 +594,14 @@ def read_capture_folder(folder, name: str = "") -> Capture:
     seqs = spec["sequences"]
     if not isinstance(seqs, dict) or not seqs.get("train") or not seqs.get("test"):
         raise InputError(where, "sequences: a mapping with non-empty train and test lists")
+    from tqdm.auto import tqdm
+
     splits, n_seq = {}, 0
+    bar = tqdm(total=len(seqs["train"]) + len(seqs["test"]), desc="sequences", unit="seq", disable=not progress)
     for split in ("train", "test"):
         faces, mands, seq = [], [], []
         for rel in seqs[split]:
+            bar.update()
             P, kind = _frames(folder, rel, scale, V_all, F_all, neutral_path, E_all - V_all[None], names, where)
             T, res = track_rigid(V_all[track], P[:, track])
             faces.append(P[:, lo:hi])
@@ -607,6 +611,7 @@ def read_capture_folder(folder, name: str = "") -> Capture:
                                                              "mandible_residual_mm_max": float(res.max())})
             n_seq += 1
         splits[split] = (np.concatenate(faces), np.concatenate(mands), np.concatenate(seq))
+    bar.close()
 
     template = {"face_vertices": V0, "skull_vertices": bones["skull"][0],
                 "mandible_vertices": bones["mandible"][0], "jaw_origin": origin, "jaw_axis": axis}  # fmt: skip

@@ -36,7 +36,7 @@ def command(folder, name, out_capture, progress):
     """
     from ..capture_import import read_capture_folder
 
-    cap = read_capture_folder(folder, name=name)
+    cap = read_capture_folder(folder, name=name, progress=progress)
     paths = cap.write(out_capture)
     r = cap.report
     m = r["expression_mandible"]
