@@ -26,8 +26,10 @@ voxelize:
   spacing_mm: 10.0
 
 infer:
-  allow_unconverged: true         # ICT's mouth holds ~400 contacts within the 20 mm band: frames that miss the
-                                  # contact tolerance in 100 iterations are kept and counted as unconverged
+  allow_unconverged: true         # frames that miss the contact tolerance are kept and counted as unconverged
+  contact:                        # a whole head moves several mm per frame: the 1 mm step cap of the synthetic faces
+    max_step_mm: 5.0              # left ict0's friction frame 0 at 5.5e-4 after 100 iterations; 5 mm converged it
+    max_iter: 200                 # in 37 (frame 1 in 15)
 
 experiments:
   variants: [CSWL]
