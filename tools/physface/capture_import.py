@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .io import InputError, check_same_scale, non_manifold_edges
+from .io import InputError, check_same_scale, non_manifold_edges, rms_spread
 
 log = logging.getLogger("physface.capture_import")
 
@@ -48,10 +48,8 @@ def track_rigid(rest: np.ndarray, frames: np.ndarray) -> tuple[np.ndarray, np.nd
 
 def screw_axis(T: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
     """(point on the axis closest to the origin, unit axis, angle [rad]) of a rigid transform (4,4) with a rotation."""
-    from scipy.spatial.transform import Rotation
-
     R, t = T[:3, :3], T[:3, 3]
-    rv = Rotation.from_matrix(R).as_rotvec()
+    rv = _rotvec(T)
     angle = float(np.linalg.norm(rv))
     if angle < 1e-6:
         raise ValueError("the transform does not rotate: no hinge axis")
@@ -156,12 +154,12 @@ def safe_lip_mask(V, F, loop, band_mm: float, candidates=None, min_band_mm: floa
 
 
 def winding_inside(V: np.ndarray, F: np.ndarray, Q: np.ndarray) -> np.ndarray:
-    """Generalized winding numbers (oriented so the enclosed side is positive) of Q (n,3) w.r.t. (V,F)."""
-    import igl
+    """Generalized winding numbers of Q (n,3) w.r.t. (V,F), oriented so the enclosed side is positive (as the
+    voxelizer decides inside: its orientation by signed volume and its winding numbers)."""
+    from .voxelize import _orientation, _winding
 
-    w = igl.fast_winding_number(np.ascontiguousarray(V), np.ascontiguousarray(F), np.ascontiguousarray(Q))
-    big = igl.fast_winding_number(np.ascontiguousarray(V), np.ascontiguousarray(F), V.mean(0, keepdims=True))
-    return w if big[0] >= 0 else -w
+    V, F = np.ascontiguousarray(V, np.float64), np.ascontiguousarray(F)
+    return _winding(V, F, _orientation(V, F), np.asarray(Q, np.float64))
 
 
 def skin_depth(V: np.ndarray, F: np.ndarray, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -276,11 +274,9 @@ BONE_TO_FACE = (0.08, 1.5)
 
 
 def check_bone_scale(path, bone: np.ndarray, face_path, face: np.ndarray, what: str) -> None:
-    """InputError when a bone's size against the face's says the two are in different units."""
-    def spread(P):
-        return float(np.sqrt(((P - P.mean(0)) ** 2).sum(1).mean()))
-
-    r = spread(bone) / max(spread(face), 1e-12)
+    """InputError when a bone's size against the face's (:func:`physface.io.rms_spread`) says the two are in
+    different units."""
+    r = rms_spread(bone) / max(rms_spread(face), 1e-12)
     lo, hi = BONE_TO_FACE
     if not lo <= r <= hi:
         raise InputError(path, f"the {what} is {r:.3g}x the size of the face in {face_path} (RMS from the centre; "

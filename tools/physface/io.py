@@ -196,18 +196,20 @@ SCALE_MISMATCH = 3.0
 """Two point sets of one face whose spreads differ by more than this factor are in different units (mm vs cm)."""
 
 
+def rms_spread(P: np.ndarray) -> float | None:
+    """RMS distance of the finite points P (..., 3) from their centroid; None for no points or not 3-vectors."""
+    P = np.asarray(P, np.float64)
+    if P.size == 0 or P.shape[-1] != 3:
+        return None
+    P = P.reshape(-1, 3)
+    P = P[np.isfinite(P).all(1)]  # NaN and shape errors are the stages' own checks
+    return float(np.sqrt(((P - P.mean(0)) ** 2).sum(1).mean())) if len(P) else None
+
+
 def check_same_scale(path, points: np.ndarray, ref_path, ref: np.ndarray, what: str = "the face") -> None:
     """InputError naming ``path`` when ``points`` (..., 3) and ``ref`` (..., 3) differ in spread (RMS distance from
-    their centroid) by more than :data:`SCALE_MISMATCH`: millimetres and centimetres (or metres) mixed."""
-    def spread(P):
-        P = np.asarray(P, np.float64)
-        if P.size == 0 or P.shape[-1] != 3:
-            return None
-        P = P.reshape(-1, 3)
-        P = P[np.isfinite(P).all(1)]  # NaN and shape errors are the stages' own checks
-        return float(np.sqrt(((P - P.mean(0)) ** 2).sum(1).mean())) if len(P) else None
-
-    a, b = spread(points), spread(ref)
+    their centroid, :func:`rms_spread`) by more than :data:`SCALE_MISMATCH`: millimetres and centimetres mixed."""
+    a, b = rms_spread(points), rms_spread(ref)
     if a is None or b is None or b == 0:
         return
     if not (b / SCALE_MISMATCH <= a <= b * SCALE_MISMATCH):

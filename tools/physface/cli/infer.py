@@ -182,14 +182,15 @@ def command(model, model_meta, model_bases, identity, hexmesh, embedding, meta, 
 
 def write_outputs(out_dir: Path, anims: dict, inf, lip_mask, fps: float, reference=None, run=None,
                   mandible=None) -> None:  # fmt: skip
-    from ..contact import surface_intersections, without_rest_intersections
+    from ..contact import rest_intersecting, surface_intersections
     from ..export import render_strip, write_obj_sequence, write_usd, write_vertex_animation
     from ..io import atomic_path, save_npz
 
     faces = inf.ids[0].data.faces
     neutral = inf.ids[0].neutral.cpu().numpy()
-    checked = without_rest_intersections(neutral, faces)  # what the rest state has is not counted
-    report = {"run": run or {}, "rest_intersecting_triangles": int(len(faces) - len(checked))}
+    at_rest = rest_intersecting(neutral, faces)  # what the rest state has is not counted (the proxy warned of it)
+    checked = faces[~at_rest]
+    report = {"run": run or {}, "rest_intersecting_triangles": int(at_rest.sum())}
     for key, anim in anims.items():
         name = "anim" if (key == "ipc" or "ipc" not in anims) else "anim_noipc"
         stats = {f"stat_{k}": np.asarray(v) for k, v in anim.stats.items()}
