@@ -156,7 +156,8 @@ def read_coefficients(path_or_list, n_available: int) -> np.ndarray:
 
 def fitted_generic_bones(kit: FaceKit, bones_dir, cfg: ICTConfig) -> dict:
     """ArtiSynth's bones fitted into the generic head: the coarse similarity (coarse_alignment_to_ict.json), then
-    the skull cap scaled about its centre until it lies inside, then every bone pushed smoothly to the margin.
+    the skull cap moved to the middle of the head above the other bones and scaled until it lies inside
+    (:func:`_fit_cap`), then every bone pushed smoothly to the margin.
     Returns skull (V,F), mandible (V,F), condyles (2,3) and the fit report."""
     bones_dir = Path(bones_dir)
     al_path = bones_dir / "coarse_alignment_to_ict.json"
