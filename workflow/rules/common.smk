@@ -59,15 +59,12 @@ GPUS = 1 if DEVICE.startswith("cuda") else 0
 SYNTH_IDENTITIES = list(config["synth"]["identities"]["train"]) + list(
     config["synth"]["identities"]["heldout"]
 )
-IMPORTED = {
-    **config.get("imported", {}).get("train", {}),
-    **config.get("imported", {}).get("heldout", {}),
-}
-TRAIN_IDENTITIES = list(config["synth"]["identities"]["train"]) + list(
-    config.get("imported", {}).get("train", {})
-)
+IMPORTED_TRAIN = config.get("imported", {}).get("train", {})
+IMPORTED_HELDOUT = config.get("imported", {}).get("heldout", {})
+IMPORTED = {**IMPORTED_TRAIN, **IMPORTED_HELDOUT}
+TRAIN_IDENTITIES = list(config["synth"]["identities"]["train"]) + list(IMPORTED_TRAIN)
 HELDOUT_IDENTITIES = list(config["synth"]["identities"]["heldout"]) + list(
-    config.get("imported", {}).get("heldout", {})
+    IMPORTED_HELDOUT
 )
 IDENTITIES = TRAIN_IDENTITIES + HELDOUT_IDENTITIES
 if len(set(IDENTITIES)) != len(IDENTITIES):
