@@ -201,6 +201,7 @@ properties:
     default: {}
     properties:
       train:
+        description: Training identities by name, each with its source.
         type: object
         default: {}
         additionalProperties:
@@ -213,6 +214,7 @@ properties:
             folder: {type: string}
           additionalProperties: false
       heldout:
+        description: Held-out identities by name, each with its source.
         type: object
         default: {}
         additionalProperties:
@@ -230,21 +232,22 @@ properties:
     additionalProperties: false
     default: {}
     properties:
-      facekit: {type: string, description: ICT-FaceKit's FaceXModel folder.}
-      bones: {type: string, description: The ArtiSynth jaw bones folder.}
-      fps: {type: number, exclusiveMinimum: 0, description: Frame rate of the performance frames.}
-      max_frames_per_recording: {type: integer, minimum: 1}
-      test_recordings: {type: integer, minimum: 0, description: The last this many recordings are the test split.}
-      lip_band_mm: {type: number, exclusiveMinimum: 0}
-      bone_margin_mm: {type: number, minimum: 0}
-      skull_parts: {type: array, items: {type: string}}
-      mandible_part: {type: string}
+      facekit: {type: string, description: ICT-FaceKit's FaceXModel folder., default: ""}
+      bones: {type: string, description: The ArtiSynth jaw bones folder., default: ""}
+      fps: {type: number, exclusiveMinimum: 0, description: Frame rate of the performance frames (the recordings subsampled)., default: 10.0}
+      max_frames_per_recording: {type: integer, minimum: 1, description: At most this many frames of each recording., default: 200}
+      test_recordings: {type: integer, minimum: 0, description: The last this many recordings are the test split., default: 1}
+      lip_band_mm: {type: number, exclusiveMinimum: 0, description: "Lip mask - face vertices within this distance (along the surface) of the mouth's boundary loop, shrunk until it does not intersect itself at rest.", default: 6.0}
+      bone_margin_mm: {type: number, minimum: 0, description: Least tissue depth over a fitted bone vertex., default: 2.0}
+      skull_parts: {type: array, items: {type: string}, description: ArtiSynth meshes merged into the skull., default: [maxilla.obj, cranium.obj]}
+      mandible_part: {type: string, description: ArtiSynth mesh of the mandible., default: jaw.obj}
       expressions:
         description: >-
           The capture's static expressions - FaceKit names, or name=a+b for a sum (to match another data set's
           names); null - all 53.
         type: [array, "null"]
         items: {type: string}
+        default: null
   synth:
     description: Synthetic identities with ground truth (physface synth; SynthConfig).
     type: object
