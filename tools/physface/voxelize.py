@@ -29,6 +29,7 @@ import itertools
 import logging
 import time
 from dataclasses import asdict, dataclass, field
+from functools import cached_property
 
 import numpy as np
 import scipy.sparse as sp
@@ -337,25 +338,200 @@ def voxelize(
 
     t_start = time.perf_counter()
     paths = dict(paths or {})
-    surfaces: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+    surfaces = _read_surfaces(face, skull, mandible, paths, float(config.winding_threshold))
+    face_path = paths.get("face", "face")
+    grid = _lattice(surfaces.meshes["face"][0], config, face_path)
+    _check_bones_inside(surfaces, config.min_bone_inside_fraction, paths)
+
+    bar = tqdm(total=6, desc="voxelize", disable=not progress, leave=False)
+    bar.set_postfix_str("surface cells")
+    sub_marks, marked = _surface_cells(surfaces, grid)
+    bar.update()
+    bar.set_postfix_str("cell centres")
+    cells = _classify_cells(surfaces, grid, sub_marks, marked, config.shell_depth_mm)
+    bar.update()
+    bar.set_postfix_str("samples")
+    samples = _tissue_samples(surfaces, grid, cells)
+    bar.update()
+    bar.set_postfix_str("graph")
+    graph, edges_free, edges_test = _graph(surfaces, grid, cells, samples)
+    bar.update()
+    bar.set_postfix_str("segment tests")
+    E, n_tested, n_crossing = _segment_tests(surfaces, edges_free, edges_test)
+    bar.update()
+    bar.set_postfix_str("pieces and nodes")
+    pieces = _anchored_pieces(surfaces, grid, graph, E, config.unanchored, face_path, bar)
+    bar.update()
+    embedding, surface_reports = _embed(surfaces, grid, graph, pieces)
+    bar.update()
+    bar.close()
+
+    report = _report(grid, samples, pieces, surface_reports, n_tested, n_crossing, t_start)
+    return pieces.hexmesh, embedding, report
+
+
+# ----------------------------------------------------------------------------------------------------
+# the stage's steps
+
+
+@dataclass
+class _Surfaces:
+    """The checked input surfaces by name (in ``_NAMES`` order), their orientation and the inside test."""
+
+    meshes: dict[str, tuple[np.ndarray, np.ndarray]]
+    """name -> (V,3) float64 vertices and (F,3) int64 triangles"""
+    sign: dict[str, float]
+    """name -> +1 or -1, see ``_orientation``"""
+    threshold: float
+    """a point is inside a surface when its generalized winding number exceeds this value"""
+
+    @property
+    def bones(self) -> list[str]:
+        return [b for b in ("skull", "mandible") if b in self.meshes]
+
+    def winding(self, name: str, Q: np.ndarray) -> np.ndarray:
+        """(n,) generalized winding number of ``Q`` (n,3) with respect to surface ``name``, inside positive."""
+        return _winding(*self.meshes[name], self.sign[name], Q)
+
+    def inside(self, name: str, Q: np.ndarray) -> np.ndarray:
+        """(n,) bool: ``Q`` (n,3) lies inside surface ``name``."""
+        return self.winding(name, Q) > self.threshold
+
+
+@dataclass
+class _Grid:
+    """The lattice over the face's padded bounding box and its sample grid (``s`` samples per cell and axis)."""
+
+    h: float
+    """cell edge length [mm]"""
+    s: int
+    """samples per cell and axis"""
+    origin: np.ndarray
+    """(3,) corner of cell (0, 0, 0) [mm]"""
+    shape: np.ndarray
+    """(3,) int64 cells per axis"""
+
+    @property
+    def delta(self) -> float:
+        """sample spacing h / s [mm]"""
+        return self.h / self.s
+
+    @property
+    def gshape(self) -> np.ndarray:
+        """(3,) int64 samples per axis"""
+        return self.shape * self.s
+
+    @property
+    def n_box(self) -> int:
+        return int(np.prod(self.shape))
+
+    @cached_property
+    def cell_ijk(self) -> np.ndarray:
+        """(n_box,3) integer coordinates of every cell"""
+        return _unlin(np.arange(self.n_box), self.shape)
+
+    @cached_property
+    def centres(self) -> np.ndarray:
+        """(n_box,3) cell centres [mm]"""
+        return self.origin + self.h * (self.cell_ijk + 0.5)
+
+
+@dataclass
+class _Cells:
+    """Which cells a surface may pass through (they are sampled) and what the others are, by their centre."""
+
+    sub_marks: np.ndarray
+    """sorted linear sample-grid indices of the sub-cells some surface may pass through"""
+    marked: dict[str, np.ndarray]
+    """name -> (n_box,) bool, the surface may pass through the cell"""
+    sampled: np.ndarray
+    """(n_box,) bool, some surface may pass through the cell"""
+    inside: dict[str, np.ndarray]
+    """name -> (n_box,) bool, the cell centre lies inside the surface"""
+    shell_ok: np.ndarray
+    """(n_box,) bool, the cell lies within the shell depth (all True without one)"""
+    uniform_tissue: np.ndarray
+    """(n_box,) bool, the cell is tissue throughout (no surface passes through it)"""
+
+
+@dataclass
+class _Samples:
+    """The tissue samples in the sampled cells, sorted by their linear sample-grid index."""
+
+    n_cells: int
+    """sampled cells (within the shell) they were drawn from"""
+    key: np.ndarray
+    """(M,) linear sample-grid index"""
+    coord: np.ndarray
+    """(M,3) sample-grid coordinates"""
+    cell: np.ndarray
+    """(M,) linear index of the cell holding the sample"""
+    pos: np.ndarray
+    """(M,3) positions [mm]"""
+
+
+@dataclass
+class _Graph:
+    """The nodes of the sample graph: M tissue samples, one node per uniform tissue cell, the vertex points."""
+
+    n_tissue: int
+    """tissue samples and uniform tissue cells, the nodes before the vertex points"""
+    node_cell: np.ndarray
+    """(n_graph,) linear index of each node's cell"""
+    node_pos: np.ndarray
+    """(n_graph,3) node positions [mm] (a vertex point: the vertex pushed a little into the tissue)"""
+    node_ok: np.ndarray
+    """(n_graph,) bool, the node takes part in the pieces (every sample and uniform cell; a vertex point where
+    ``vp_valid``)"""
+    vp_offset: dict[str, int]
+    """name -> graph index of the surface's first vertex point"""
+    vp_valid: dict[str, np.ndarray]
+    """name -> (V,) bool, the vertex can be attached: its point lies in the lattice's box (a bone's also in
+    tissue)"""
+
+
+@dataclass
+class _Pieces:
+    """The hexes (one per piece of tissue in a cell) held by the bones, and the surface vertices in them."""
+
+    hexmesh: HexMesh
+    piece: np.ndarray
+    """(n_graph,) hex index of each graph node, -1 for unused vertex points and dropped pieces"""
+    hex_cell: np.ndarray
+    """(H,) linear cell index of each hex"""
+    attached: dict[str, np.ndarray]
+    """name -> (V,) bool, the vertex lies in a kept hex's piece (``_Graph.vp_valid`` less dropped pieces)"""
+    n_merged: int
+    """virtual copies cut off from every bone merged into an anchored copy of their cell"""
+    unanchored: tuple[int, int]
+    """pieces of tissue that touch no bone and their hexes (dropped or kept)"""
+
+
+def _read_surfaces(
+    face: tuple[np.ndarray, np.ndarray],
+    skull: tuple[np.ndarray, np.ndarray] | None,
+    mandible: tuple[np.ndarray, np.ndarray] | None,
+    paths: dict[str, str],
+    threshold: float,
+) -> _Surfaces:
+    """The given surfaces as contiguous float64 / int64 arrays, checked (InputError naming ``paths[name]``)."""
+    meshes: dict[str, tuple[np.ndarray, np.ndarray]] = {}
     for name, mesh in zip(_NAMES, (face, skull, mandible), strict=True):
         if mesh is None:
             continue
         V = np.ascontiguousarray(mesh[0], dtype=np.float64)
         F = np.ascontiguousarray(mesh[1], dtype=np.int64)
         check_surface(paths.get(name, name), V, F)
-        surfaces[name] = (V, F)
-    bones = [b for b in ("skull", "mandible") if b in surfaces]
-    face_path = paths.get("face", "face")
-    h = float(config.spacing_mm)
-    s = int(config.subsamples)
-    delta = h / s
-    thr = float(config.winding_threshold)
-    r_cell = h * np.sqrt(3.0) / 2.0
-    sign = {n: _orientation(*surfaces[n]) for n in surfaces}
+        meshes[name] = (V, F)
+    return _Surfaces(meshes=meshes, sign={n: _orientation(*meshes[n]) for n in meshes}, threshold=threshold)
 
-    # --- lattice over the padded bounding box of the face
-    Vf, Ff = surfaces["face"]
+
+def _lattice(Vf: np.ndarray, config: VoxelizeConfig, face_path: str) -> _Grid:
+    """The lattice over the bounding box of the face vertices ``Vf`` padded by a cell, at least 3 cells per axis.
+
+    Raises InputError (naming ``face_path``) when it has more than ``config.max_cells`` cells.
+    """
+    h = float(config.spacing_mm)
     lo, hi = Vf.min(axis=0), Vf.max(axis=0)
     shape = (np.ceil((hi - lo) / h - 1e-9).astype(np.int64) + 2).clip(min=3)
     n_box = int(np.prod(shape))
@@ -366,89 +542,138 @@ def voxelize(
             f"({' x '.join(map(str, shape))}), "
             f"over the budget of max_cells = {config.max_cells:,}; use a larger spacing",
         )
-    origin = lo - h
-    gshape = shape * s  # sample grid
+    return _Grid(h=h, s=int(config.subsamples), origin=lo - h, shape=shape)
 
-    # --- bones must lie mostly inside the face; a cavity of it (the mouth) counts as inside
-    for b in bones:
-        Vb = surfaces[b][0]
-        inside = _winding(Vf, Ff, sign["face"], Vb) > thr
+
+def _check_bones_inside(surfaces: _Surfaces, min_fraction: float, paths: dict[str, str]) -> None:
+    """Raise InputError (naming the bone's file) for a bone with under ``min_fraction`` of its vertices inside
+    the face; a cavity of it (the mouth) counts as inside."""
+    Vf, Ff = surfaces.meshes["face"]
+    for b in surfaces.bones:
+        Vb = surfaces.meshes[b][0]
+        inside = surfaces.inside("face", Vb)
         inside[~inside] = _enclosed(Vf, Ff, Vb[~inside])
         frac = float(np.mean(inside))
-        if frac < config.min_bone_inside_fraction:
+        if frac < min_fraction:
             raise InputError(
                 paths.get(b, b),
                 f"only {100 * frac:.0f}% of the {b} vertices lie inside the face surface "
-                f"(need {100 * config.min_bone_inside_fraction:.0f}%): wrong units or placement?",
+                f"(need {100 * min_fraction:.0f}%): wrong units or placement?",
             )
 
-    bar = tqdm(total=6, desc="voxelize", disable=not progress, leave=False)
 
-    # --- 1. classify cells: which a surface passes through (sampled), the rest by their centre
-    bar.set_postfix_str("surface cells")
+def _surface_cells(surfaces: _Surfaces, grid: _Grid) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """The sub-cells a surface may pass through and the cells holding them.
+
+    Returns the sorted linear sample-grid indices of those sub-cells (all surfaces) and, per surface, an
+    (n_box,) bool of the cells it may pass through.
+    """
     sub_marks = {}
     cell_marked = {}
-    for n, (V, F) in surfaces.items():
-        sub_marks[n] = _mark_subcells(V, F, origin, delta, gshape)
-        cm = np.zeros(n_box, bool)
-        cm[_lin(_unlin(sub_marks[n], gshape) // s, shape)] = True
+    for n, (V, F) in surfaces.meshes.items():
+        sub_marks[n] = _mark_subcells(V, F, grid.origin, grid.delta, grid.gshape)
+        cm = np.zeros(grid.n_box, bool)
+        cm[_lin(_unlin(sub_marks[n], grid.gshape) // grid.s, grid.shape)] = True
         cell_marked[n] = cm
-    all_sub_marks = np.unique(np.concatenate(list(sub_marks.values())))
-    sampled_cell = np.logical_or.reduce(list(cell_marked.values()))
-    cell_ijk = _unlin(np.arange(n_box), shape)
-    centres = origin + h * (cell_ijk + 0.5)
-    bar.update()
+    return np.unique(np.concatenate(list(sub_marks.values()))), cell_marked
 
-    bar.set_postfix_str("cell centres")
+
+def _classify_cells(
+    surfaces: _Surfaces,
+    grid: _Grid,
+    sub_marks: np.ndarray,
+    marked: dict[str, np.ndarray],
+    shell_depth_mm: float | None,
+) -> _Cells:
+    """Classify the cells by their centre (inside each surface, within the shell depth of the face).
+
+    Returns the _Cells, with ``sub_marks`` and ``marked`` from ``_surface_cells``; a cell no surface passes
+    through is uniform tissue when its centre is inside the face, in no bone and in the shell.
+    """
+    sampled_cell = np.logical_or.reduce(list(marked.values()))
+    centres, n_box, h = grid.centres, grid.n_box, grid.h
+    r_cell = h * np.sqrt(3.0) / 2.0
     inside_c = {}
-    for n, (V, F) in surfaces.items():
+    for n, (V, _) in surfaces.meshes.items():
         w = np.zeros(n_box)
         if n == "face":
             sel = np.arange(n_box)
         else:  # only cells near the bone's bounding box can be inside it
             blo, bhi = V.min(axis=0) - h, V.max(axis=0) + h
             sel = np.flatnonzero(((centres >= blo) & (centres <= bhi)).all(axis=1))
-        w[sel] = _winding(V, F, sign[n], centres[sel])
-        inside_c[n] = w > thr
+        w[sel] = surfaces.winding(n, centres[sel])
+        inside_c[n] = w > surfaces.threshold
+    bones = surfaces.bones
     in_bone_c = np.logical_or.reduce([inside_c[b] for b in bones]) if bones else np.zeros(n_box, bool)
     shell_ok = np.ones(n_box, bool)
-    if config.shell_depth_mm is not None:
+    if shell_depth_mm is not None:
         cand = np.flatnonzero((inside_c["face"] & ~in_bone_c) | sampled_cell)
-        d = _unsigned_distance(Vf, Ff, centres[cand])
+        d = _unsigned_distance(*surfaces.meshes["face"], centres[cand])
         shell_ok[:] = False
-        shell_ok[cand] = d < config.shell_depth_mm + r_cell
+        shell_ok[cand] = d < shell_depth_mm + r_cell
     uniform_tissue = ~sampled_cell & inside_c["face"] & ~in_bone_c & shell_ok
-    bar.update()
+    return _Cells(sub_marks, marked, sampled_cell, inside_c, shell_ok, uniform_tissue)
 
-    # --- 2. tissue samples in the sampled cells
-    bar.set_postfix_str("samples")
-    S = np.flatnonzero(sampled_cell & shell_ok)
+
+def _tissue_samples(surfaces: _Surfaces, grid: _Grid, cells: _Cells) -> _Samples:
+    """The samples at the sub-cell centres of the sampled cells in the shell that lie in tissue."""
+    s = grid.s
+    S = np.flatnonzero(cells.sampled & cells.shell_ok)
     sub = np.stack(np.meshgrid(np.arange(s), np.arange(s), np.arange(s), indexing="ij"), -1).reshape(-1, 3)
-    scoord = (cell_ijk[S][:, None, :] * s + sub[None, :, :]).reshape(-1, 3)
+    scoord = (grid.cell_ijk[S][:, None, :] * s + sub[None, :, :]).reshape(-1, 3)
     scell = np.repeat(S, len(sub))
-    spos = origin + delta * (scoord + 0.5)
+    spos = grid.origin + grid.delta * (scoord + 0.5)
     tissue = np.ones(len(scoord), bool)
-    for n, (V, F) in surfaces.items():
-        inside = inside_c[n][scell]
-        near = cell_marked[n][scell]
-        inside[near] = _winding(V, F, sign[n], spos[near]) > thr
+    for n in surfaces.meshes:
+        inside = cells.inside[n][scell]
+        near = cells.marked[n][scell]
+        inside[near] = surfaces.inside(n, spos[near])
         tissue &= inside if n == "face" else ~inside
-    skey = _lin(scoord[tissue], gshape)
+    skey = _lin(scoord[tissue], grid.gshape)
     order = np.argsort(skey)
-    skey, scoord, scell, spos = skey[order], scoord[tissue][order], scell[tissue][order], spos[tissue][order]
-    M = len(skey)
-    bar.update()
+    return _Samples(len(S), skey[order], scoord[tissue][order], scell[tissue][order], spos[tissue][order])
 
-    # --- 3. graph: tissue samples, one node per uniform tissue cell, surface vertex points
-    bar.set_postfix_str("graph")
-    U_cells = np.flatnonzero(uniform_tissue)
-    super_id = np.full(n_box, -1, np.int64)
+
+def _graph(
+    surfaces: _Surfaces, grid: _Grid, cells: _Cells, samples: _Samples
+) -> tuple[_Graph, list[np.ndarray], list[tuple]]:
+    """The sample graph: tissue samples, one node per uniform tissue cell, surface vertex points.
+
+    Returns the nodes, the edges that cannot cross a surface ((k,2) arrays of node pairs) and those to ray-test
+    ((i, j, P0, P1) tuples: node indices and the segments' end points).
+    """
+    M = len(samples.key)
+    U_cells = np.flatnonzero(cells.uniform_tissue)
+    super_id = np.full(grid.n_box, -1, np.int64)
     super_id[U_cells] = M + np.arange(len(U_cells))
-    vp_V, vp_Q, vp_cell, vp_valid, vp_offset = {}, {}, {}, {}, {}
+    vp_Q, vp_cell, vp_valid, vp_offset = _vertex_points(surfaces, grid, cells.shell_ok, M + len(U_cells))
+    graph = _Graph(
+        n_tissue=M + len(U_cells),
+        node_cell=np.concatenate([samples.cell, U_cells] + [vp_cell[n] for n in surfaces.meshes]),
+        node_pos=np.concatenate([samples.pos, grid.centres[U_cells]] + [vp_Q[n] for n in surfaces.meshes]),
+        node_ok=np.concatenate([np.ones(M + len(U_cells), bool)] + [vp_valid[n] for n in surfaces.meshes]),
+        vp_offset=vp_offset,
+        vp_valid=vp_valid,
+    )
+    edges_free, edges_test = _lattice_edges(grid, cells.sub_marks, samples, U_cells, super_id)
+    edges_test += _vertex_point_edges(surfaces, grid, samples.key, super_id, graph)
+    return graph, edges_free, edges_test
+
+
+def _vertex_points(
+    surfaces: _Surfaces, grid: _Grid, shell_ok: np.ndarray, first: int
+) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray], dict[str, np.ndarray], dict[str, int]]:
+    """Every surface vertex pushed a little into the tissue: a vertex point, graph nodes from index ``first``.
+
+    Returns per surface the points (V,3), their cells (V,) (linear index, clamped to the box), whether each is a
+    tissue node (V,) bool (a bone's only where its point lies in tissue) and the graph index of the first point.
+    """
+    origin, h, shape = grid.origin, grid.h, grid.shape
+    vp_Q, vp_cell, vp_valid, vp_offset = {}, {}, {}, {}
     n_vp = 0
-    eps = 0.05 * delta
-    for n, (V, F) in surfaces.items():
-        nrm = _vertex_normals(V, F) * sign[n]
+    eps = 0.05 * grid.delta
+    for n, (V, F) in surfaces.meshes.items():
+        nrm = _vertex_normals(V, F) * surfaces.sign[n]
         Q = V - eps * nrm if n == "face" else V + eps * nrm
         g, gq = (V - origin) / h, (Q - origin) / h
         rg = np.round(g)
@@ -461,20 +686,27 @@ def voxelize(
             valid = in_box
         else:  # a bone vertex is attached only where its pushed point lies in tissue
             valid = in_box & shell_ok[lc]
-            valid &= _winding(Vf, Ff, sign["face"], Q) > thr
-            for b in bones:
-                valid &= ~(_winding(*surfaces[b], sign[b], Q) > thr)
-        vp_V[n], vp_Q[n], vp_cell[n], vp_valid[n] = V, Q, lc, valid
-        vp_offset[n] = M + len(U_cells) + n_vp
+            valid &= surfaces.inside("face", Q)
+            for b in surfaces.bones:
+                valid &= ~surfaces.inside(b, Q)
+        vp_Q[n], vp_cell[n], vp_valid[n] = Q, lc, valid
+        vp_offset[n] = first + n_vp
         n_vp += len(V)
-    n_graph = M + len(U_cells) + n_vp
-    node_cell = np.concatenate([scell, U_cells] + [vp_cell[n] for n in surfaces])
-    node_pos = np.concatenate([spos, centres[U_cells]] + [vp_Q[n] for n in surfaces])
-    node_ok = np.concatenate([np.ones(M + len(U_cells), bool)] + [vp_valid[n] for n in surfaces])
+    return vp_Q, vp_cell, vp_valid, vp_offset
 
+
+def _lattice_edges(
+    grid: _Grid, sub_marks: np.ndarray, samples: _Samples, U_cells: np.ndarray, super_id: np.ndarray
+) -> tuple[list[np.ndarray], list[tuple]]:
+    """The graph edges along the axes between tissue samples and uniform tissue cells (node ``super_id``).
+
+    Returns the edges that cannot cross a surface (neither end in a marked sub-cell) and those to ray-test.
+    """
+    origin, delta, s, shape, gshape = grid.origin, grid.delta, grid.s, grid.shape, grid.gshape
+    skey, scoord, spos = samples.key, samples.coord, samples.pos
     edges_free = []  # (i, j) never crossing a surface
     edges_test = []  # (i, j, P0, P1) to ray-test
-    sub_marked = _lookup(all_sub_marks, skey) >= 0
+    sub_marked = _lookup(sub_marks, skey) >= 0
     for ax in range(3):
         e = np.zeros(3, np.int64)
         e[ax] = 1
@@ -501,16 +733,27 @@ def voxelize(
             P1 = origin + delta * (nb[idx[ok]][test] + 0.5)
             edges_test.append((i[test], j[test], spos[i[test]], P1))
         # (c) uniform cell to uniform cell
-        cu = cell_ijk[U_cells] + e
+        cu = grid.cell_ijk[U_cells] + e
         inr = cu[:, ax] < shape[ax]
         sup = np.full(len(U_cells), -1, np.int64)
         sup[inr] = super_id[_lin(cu[inr], shape)]
         ok = sup >= 0
         edges_free.append(np.stack([super_id[U_cells[ok]], sup[ok]], 1))
+    return edges_free, edges_test
+
+
+def _vertex_point_edges(
+    surfaces: _Surfaces, grid: _Grid, skey: np.ndarray, super_id: np.ndarray, graph: _Graph
+) -> list[tuple]:
+    """The graph edges to ray-test from each tissue vertex point: to the 8 surrounding samples (or their uniform
+    tissue cells) and along the mesh edges to its neighbours."""
+    origin, delta, s, shape, gshape = grid.origin, grid.delta, grid.s, grid.shape, grid.gshape
+    edges_test = []
     # (d) vertex point to the 8 surrounding samples, (e) mesh edges between vertex points
-    for n, (_, F) in surfaces.items():
-        vid = np.flatnonzero(vp_valid[n])
-        Q = vp_Q[n][vid]
+    for n, (_, F) in surfaces.meshes.items():
+        valid, offset = graph.vp_valid[n], graph.vp_offset[n]
+        vid = np.flatnonzero(valid)
+        Q = graph.node_pos[offset + vid]
         base = np.floor((Q - origin) / delta - 0.5).astype(np.int64)
         for off in VTK_CORNERS:
             cand = base + off
@@ -523,35 +766,53 @@ def voxelize(
             ok = tgt >= 0
             k = k[ok]
             P1 = origin + delta * (cand[k] + 0.5)
-            edges_test.append((vp_offset[n] + vid[k], tgt[ok], Q[k], P1))
+            edges_test.append((offset + vid[k], tgt[ok], Q[k], P1))
         me = np.unique(np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1), axis=0)
-        me = me[vp_valid[n][me[:, 0]] & vp_valid[n][me[:, 1]]]
-        a, b = vp_offset[n] + me[:, 0], vp_offset[n] + me[:, 1]
-        edges_test.append((a, b, node_pos[a], node_pos[b]))
-    bar.update()
+        me = me[valid[me[:, 0]] & valid[me[:, 1]]]
+        a, b = offset + me[:, 0], offset + me[:, 1]
+        edges_test.append((a, b, graph.node_pos[a], graph.node_pos[b]))
+    return edges_test
 
-    bar.set_postfix_str("segment tests")
-    tester = _SegmentTester(list(surfaces.values()))
+
+def _segment_tests(
+    surfaces: _Surfaces, edges_free: list[np.ndarray], edges_test: list[tuple]
+) -> tuple[np.ndarray, int, int]:
+    """Ray-test the segments of ``edges_test`` against all surfaces.
+
+    Returns the graph's edges (E,2), the free ones and then the tested ones that cross no surface, the number of
+    segments tested and the number crossing.
+    """
+    tester = _SegmentTester(list(surfaces.meshes.values()))
     ti = np.concatenate([t[0] for t in edges_test])
     tj = np.concatenate([t[1] for t in edges_test])
     crossing = tester.crosses(np.concatenate([t[2] for t in edges_test]), np.concatenate([t[3] for t in edges_test]))
-    n_tested = len(ti)
     E = np.concatenate(edges_free + [np.stack([ti[~crossing], tj[~crossing]], 1)], axis=0)
-    bar.update()
+    return E, len(ti), int(crossing.sum())
 
-    # --- 4. pieces = components of the graph restricted to each cell; one hex per piece
-    bar.set_postfix_str("pieces and nodes")
-    intra = node_cell[E[:, 0]] == node_cell[E[:, 1]]
+
+def _anchored_pieces(
+    surfaces: _Surfaces, grid: _Grid, graph: _Graph, E: np.ndarray, unanchored_mode: str, face_path: str, bar
+) -> _Pieces:
+    """The pieces (components of the graph ``E`` restricted to each cell), one hex each, held by the bones.
+
+    With bones, a virtual copy cut off from every bone is merged into an anchored copy of its cell (repeatedly);
+    pieces of tissue that touch no bone even then are dropped (``unanchored_mode`` ``drop``) or kept, with a
+    warning. Raises InputError (naming ``face_path``, after closing the progress ``bar``) when there is no tissue.
+    """
+    n_graph = len(graph.node_cell)
+    intra = graph.node_cell[E[:, 0]] == graph.node_cell[E[:, 1]]
     G = sp.coo_matrix((np.ones(int(intra.sum())), (E[intra, 0], E[intra, 1])), shape=(n_graph, n_graph))
     _, comp = connected_components(G, directed=False)
-    bones = [n for n in ("skull", "mandible") if n in surfaces]
+    bones = surfaces.bones
+    vp_valid, vp_offset = graph.vp_valid, graph.vp_offset
     n_merged, unanchored = 0, (0, 0)
     while True:
-        piece, hex_cell, hexmesh = _pieces_and_nodes(comp, node_ok, node_cell, cell_ijk, E, intra, origin, h)
-        if hexmesh is None or M + len(U_cells) == 0:
+        piece, hex_cell, hexmesh = _pieces_and_nodes(
+            comp, graph.node_ok, graph.node_cell, grid.cell_ijk, E, intra, grid.origin, grid.h
+        )
+        if hexmesh is None or graph.n_tissue == 0:
             bar.close()
             raise InputError(face_path, "no soft tissue found inside the face surface (and outside the bones)")
-        H, n_nodes, hex_ijk = hexmesh.n_hexes, hexmesh.n_nodes, hexmesh.ijk
         if not bones:
             break
         # a virtual copy cut off from every bone (a sliver of tissue split off by the surface, linked to no
@@ -562,66 +823,92 @@ def voxelize(
         anchored[lc[anchored_hexes[anchored_hexes >= 0]]] = True
         if anchored.all():
             break
-        comp_of_piece = np.full(H, -1, np.int64)
-        comp_of_piece[piece[piece >= 0]] = comp[piece >= 0]
-        relabel = np.arange(comp.max() + 1)
-        ok_hex = np.flatnonzero(anchored[lc])
-        first_ok = {}
-        for q in ok_hex[::-1]:
-            first_ok[hex_cell[q]] = q
-        merged_now = 0
-        for p in np.flatnonzero(~anchored[lc]):
-            q = first_ok.get(hex_cell[p])
-            if q is not None:
-                relabel[comp_of_piece[p]] = comp_of_piece[q]
-                merged_now += 1
+        relabel, merged_now = _merge_cut_off_copies(comp, piece, hex_cell, anchored[lc])
         if merged_now == 0:
             free = np.flatnonzero(~anchored)
             sizes = np.bincount(lc, minlength=n_lc)[free]
             unanchored = (len(free), int(sizes.sum()))
-            if config.unanchored == "drop":
+            if unanchored_mode == "drop":
                 # drop them: their hexes leave the lattice (their surface vertices are clamped to the nearest
                 # kept hex below), so no piece is left without a bone to hold it
-                keep = anchored[lc]
-                old_to_new = np.full(H, -1, np.int64)
-                old_to_new[keep] = np.arange(int(keep.sum()))
-                used = np.unique(hexmesh.hexes[keep])
-                node_map = np.full(n_nodes, -1, np.int64)
-                node_map[used] = np.arange(len(used))
-                hexmesh = HexMesh(nodes=hexmesh.nodes[used], hexes=node_map[hexmesh.hexes[keep]],
-                                  spacing=hexmesh.spacing, origin=hexmesh.origin, ijk=hexmesh.ijk[keep])  # fmt: skip
-                piece = np.where(piece >= 0, old_to_new[np.maximum(piece, 0)], -1)
-                hex_cell = hex_cell[keep]
-                H, n_nodes, hex_ijk = hexmesh.n_hexes, hexmesh.n_nodes, hexmesh.ijk
-                for nb in vp_valid:
-                    vp_valid[nb] = vp_valid[nb] & (piece[vp_offset[nb] + np.arange(len(vp_valid[nb]))] >= 0)
+                hexmesh, piece, hex_cell = _drop_hexes(hexmesh, piece, hex_cell, anchored[lc])
+                vp_valid = {nb: v & (piece[vp_offset[nb] + np.arange(len(v))] >= 0) for nb, v in vp_valid.items()}
                 log.warning("%s: dropped %d of %d pieces of tissue (%d hexes; largest %d) that touch no bone (%s) at "
                             "spacing_mm %g; the surface vertices in them are clamped to the nearest kept hex",
                             face_path, len(free), n_lc, unanchored[1], int(sizes.max()), ", ".join(bones),
-                            h)  # fmt: skip
+                            grid.h)  # fmt: skip
                 break
             log.warning("%s: %d of %d pieces of tissue (%d hexes; largest %d) touch no bone (%s) at spacing_mm %g: "
                         "a simulation must hold them by fixed nodes (simulate --fixed), or they make it singular; "
                         "check that the bones lie inside the face, or use a smaller spacing_mm", face_path, len(free),
-                        n_lc, unanchored[1], int(sizes.max()), ", ".join(bones), h)  # fmt: skip
+                        n_lc, unanchored[1], int(sizes.max()), ", ".join(bones), grid.h)  # fmt: skip
             break
         comp = relabel[comp]
         n_merged += merged_now
-    bar.update()
+    return _Pieces(hexmesh, piece, hex_cell, vp_valid, n_merged, unanchored)
 
-    # --- 5. embedding
+
+def _merge_cut_off_copies(
+    comp: np.ndarray, piece: np.ndarray, hex_cell: np.ndarray, anchored: np.ndarray
+) -> tuple[np.ndarray, int]:
+    """Relabel each hex that is not ``anchored`` (H,) bool onto the first anchored hex of its cell, if any.
+
+    Returns the relabelling of the graph components ``comp`` and the number of hexes merged.
+    """
+    comp_of_piece = np.full(len(hex_cell), -1, np.int64)
+    comp_of_piece[piece[piece >= 0]] = comp[piece >= 0]
+    relabel = np.arange(comp.max() + 1)
+    ok_hex = np.flatnonzero(anchored)
+    first_ok = {}
+    for q in ok_hex[::-1]:
+        first_ok[hex_cell[q]] = q
+    merged_now = 0
+    for p in np.flatnonzero(~anchored):
+        q = first_ok.get(hex_cell[p])
+        if q is not None:
+            relabel[comp_of_piece[p]] = comp_of_piece[q]
+            merged_now += 1
+    return relabel, merged_now
+
+
+def _drop_hexes(
+    hexmesh: HexMesh, piece: np.ndarray, hex_cell: np.ndarray, keep: np.ndarray
+) -> tuple[HexMesh, np.ndarray, np.ndarray]:
+    """The lattice with only the hexes ``keep`` (H,) bool and the nodes they use; ``piece`` and ``hex_cell`` to match.
+
+    Returns the HexMesh, ``piece`` (-1 for the graph nodes of dropped hexes) and ``hex_cell``, renumbered.
+    """
+    old_to_new = np.full(hexmesh.n_hexes, -1, np.int64)
+    old_to_new[keep] = np.arange(int(keep.sum()))
+    used = np.unique(hexmesh.hexes[keep])
+    node_map = np.full(hexmesh.n_nodes, -1, np.int64)
+    node_map[used] = np.arange(len(used))
+    kept = HexMesh(nodes=hexmesh.nodes[used], hexes=node_map[hexmesh.hexes[keep]],
+                   spacing=hexmesh.spacing, origin=hexmesh.origin, ijk=hexmesh.ijk[keep])  # fmt: skip
+    piece = np.where(piece >= 0, old_to_new[np.maximum(piece, 0)], -1)
+    return kept, piece, hex_cell[keep]
+
+
+def _embed(surfaces: _Surfaces, grid: _Grid, graph: _Graph, pieces: _Pieces) -> tuple[Embedding, dict[str, dict]]:
+    """Embed every surface vertex in the hex holding its piece; a vertex not attached goes to the hex of the
+    nearest graph node that has one, with clamped local coordinates.
+
+    Returns the Embedding and per surface the report's n_vertices, n_attached, n_clamped, max_clamp_mm.
+    """
+    origin, h = grid.origin, grid.h
+    piece, hex_ijk = pieces.piece, pieces.hexmesh.ijk
     tree = None
     emb_s, report_s = {}, {}
-    for n, (V, _) in surfaces.items():
-        valid = vp_valid[n]
+    for n, (V, _) in surfaces.meshes.items():
+        valid = pieces.attached[n]
         hx = np.full(len(V), -1, np.int64)
-        hx[valid] = piece[vp_offset[n] + np.flatnonzero(valid)]
+        hx[valid] = piece[graph.vp_offset[n] + np.flatnonzero(valid)]
         if (~valid).any():
             if tree is None:
                 from scipy.spatial import cKDTree
 
                 usable = np.flatnonzero(piece >= 0)
-                tree = (cKDTree(node_pos[usable]), usable)
+                tree = (cKDTree(graph.node_pos[usable]), usable)
             _, nearest = tree[0].query(V[~valid])
             hx[~valid] = piece[tree[1][nearest]]
         u = np.clip((V - origin) / h - hex_ijk[hx], 0.0, 1.0)
@@ -635,26 +922,38 @@ def voxelize(
             "n_clamped": int((~valid).sum()),
             "max_clamp_mm": float(clamp.max()) if len(clamp) else 0.0,
         }
-    embedding = Embedding(surfaces=emb_s, faces={n: surfaces[n][1].copy() for n in surfaces})
-    n_comp, _ = hexmesh.components()
-    bar.update()
-    bar.close()
+    embedding = Embedding(surfaces=emb_s, faces={n: F.copy() for n, (_, F) in surfaces.meshes.items()})
+    return embedding, report_s
 
-    n_cells = len(np.unique(hex_cell))
+
+def _report(
+    grid: _Grid,
+    samples: _Samples,
+    pieces: _Pieces,
+    surface_reports: dict[str, dict],
+    n_tested: int,
+    n_crossing: int,
+    t_start: float,
+) -> VoxelizeReport:
+    """The stage's report (``seconds`` counted from ``t_start``), also logged."""
+    hexmesh, n_merged = pieces.hexmesh, pieces.n_merged
+    H, n_nodes = hexmesh.n_hexes, hexmesh.n_nodes
+    n_comp, _ = hexmesh.components()
+    n_cells = len(np.unique(pieces.hex_cell))
     report = VoxelizeReport(
         n_cells=n_cells,
         n_hexes=H,
         n_virtual_copies=H - n_cells,
         n_nodes=int(n_nodes),
         n_components=int(n_comp),
-        spacing_mm=h,
-        origin_mm=origin.tolist(),
-        shape=shape.tolist(),
+        spacing_mm=grid.h,
+        origin_mm=grid.origin.tolist(),
+        shape=grid.shape.tolist(),
         seconds=round(time.perf_counter() - t_start, 3),
-        surfaces=report_s,
+        surfaces=surface_reports,
         n_merged_pieces=int(n_merged),
-        n_unanchored_pieces=unanchored[0],
-        n_unanchored_hexes=unanchored[1],
+        n_unanchored_pieces=pieces.unanchored[0],
+        n_unanchored_hexes=pieces.unanchored[1],
     )
     if n_merged:
         log.info("%d virtual cop%s cut off from every bone merged into an anchored copy of the same cell",
@@ -662,19 +961,19 @@ def voxelize(
     log.info(
         "voxelized at h = %g mm: %d cells, %d hexes (%d virtual copies), %d nodes, %d component(s); "
         "%d sampled cells, %d tissue samples, %d segments tested, %d crossing; %.1f s",
-        h,
+        grid.h,
         n_cells,
         H,
         H - n_cells,
         n_nodes,
         n_comp,
-        len(S),
-        M,
+        samples.n_cells,
+        len(samples.key),
         n_tested,
-        int(crossing.sum()),
+        n_crossing,
         report.seconds,
     )
-    for n, r in report_s.items():
+    for n, r in surface_reports.items():
         log.info(
             "%s: %d vertices, %d attached, %d clamped to the nearest hex (max %.3f mm)",
             n,
@@ -683,7 +982,7 @@ def voxelize(
             r["n_clamped"],
             r["max_clamp_mm"],
         )
-    return hexmesh, embedding, report
+    return report
 
 
 def _pieces_and_nodes(comp, node_ok, node_cell, cell_ijk, E, intra, origin, h):
