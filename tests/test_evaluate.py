@@ -76,6 +76,90 @@ def test_cross_identity_uses_the_source_style_and_the_source_weights():
     assert abs(retarget["error_mm"] - expected) < 1e-5 and expected > 1e-2
 
 
+class _Shift(torch.nn.Module):
+    """phi(x) = x - shift: the mapping that puts a translated copy of an identity onto the original."""
+
+    def __init__(self, shift):
+        super().__init__()
+        self.register_buffer("shift", torch.as_tensor(shift, dtype=torch.float32))
+
+    def forward(self, x):
+        return x - self.shift
+
+
+def test_held_out_identities_are_retargeting_sources_and_unseen_transfer_targets(tmp_path):
+    """A held-out identity c: training identity b translated (its own lattice, and a mapping onto b in canonical
+    space) with expressions and test weights of its own. Driven by its weights in b's style it must be b's result
+    on them, translated (the truth, from the training identities' trainer), which it is not with its own basis;
+    its weights retarget onto a. Pairs the model cannot score (c's style, c's own style retargeted) are skipped."""
+    import csv
+    import json
+    from dataclasses import replace as dc_replace
+
+    from physface.blendshapes import linear_rig
+    from physface.evaluate import evaluate_model, write_report
+    from physface.train import load_bases, save_bases
+    from test_train import _with_expressions
+
+    a, b = _with_expressions([_identity("a", (8.0, 6.0, 6.0), 4, 0), _identity("b", (10.0, 6.0, 6.0), 4, 1)])
+    shift = np.array([64.0, 0.0, 0.0])
+    mesh = dc_replace(b.hexmesh, nodes=b.hexmesh.nodes + shift, origin=b.hexmesh.origin + shift)
+    rest_b = b.embedding["face"].matrix(mesh.hexes, mesh.n_nodes) @ b.hexmesh.nodes
+    stronger = rest_b + shift + 1.6 * (b.expressions[0] - rest_b)  # c's own style: stronger expressions
+    c = dc_replace(b, name="c", hexmesh=mesh, frames_face=b.frames_face + shift, lattice_fit=b.lattice_fit + shift,
+                   expressions=(stronger, b.expressions[1]), mapping=_Shift(shift))  # fmt: skip
+    neutral = {d.name: d.embedding["face"].matrix(d.hexmesh.hexes, d.hexmesh.n_nodes) @ d.hexmesh.nodes
+               for d in (a, c)}  # fmt: skip
+    w_c = np.random.default_rng(5).random((4, 2))  # c's projected test blendweights
+    tr = Trainer([a, b], _config(steps=0, expression_basis=True))
+    with torch.no_grad():
+        tr.model.style_codes.copy_(torch.tensor([[2.0, 0, 0, 0], [-2.0, 0, 0, 0]]))
+    torch.save(tr.model.state_dict(), tmp_path / "m.pt")
+    (tmp_path / "m.json").write_text(json.dumps(tr.meta()))
+    save_bases(tmp_path / "bases.npz", tr.style_bases())
+    T, f3 = 3, torch.arange(3)
+    w3 = torch.as_tensor(w_c[:T])
+    with torch.no_grad():  # the truth: each frame from rest, b with the basis as stored (float16)
+        tr.ids[1].basis = load_bases(tmp_path / "bases.npz", ["a", "b"], 2)["b"][1]
+        transfer_truth = tr.predict(1, f3, weights=w3, warm=False)[0].numpy() + shift
+        retarget_truth = tr.predict(0, f3, weights=w3, warm=False)[0].numpy()
+        inf = Trainer.for_inference(tmp_path / "m.pt", tmp_path / "m.json", c)
+        code = inf.style_code({"b": 1.0}).expand(T, -1)
+        own_basis = inf.predict(0, f3, weights=w3, style=code, warm=False)[0].numpy()
+    identities = {d.name: (d, {"face": d.frames_face, "mandible": d.frames_jaw},
+                           {"test_weights": d.weights, "train_weights": d.weights, "test_residual_mm": np.zeros(4)})
+                  for d in (a, b)}  # fmt: skip
+    identities["c"] = (c, {"face": c.frames_face, "mandible": c.frames_jaw}, {"test_weights": w_c})
+    truth = {"transfer": {"c": {"sources": np.array(["b"]), "face": transfer_truth[None]},
+                          "a": {"sources": np.array(["c"]), "face": transfer_truth[None]}},
+             "retarget": {"a": {"sources": np.array(["c"]), "face": retarget_truth[None]},
+                          "c": {"sources": np.array(["a"]), "face": retarget_truth[None]}}}  # fmt: skip
+    rigs = {n: (neutral[n], d.expressions[0]) for n, d in (("a", a), ("c", c))}
+    res = evaluate_model("M", tmp_path / "m.pt", tmp_path / "m.json", identities, truth=truth, rigs=rigs)
+    assert res["identities"] == ["a", "b"] and len(res["frame_errors"]) == 8  # c is no training identity
+    rows = res["cross"]
+    assert [(r["task"], r["target"], r["source"], r["heldout"], r["frames"]) for r in rows] == [
+        ("transfer", "c", "b", "target", 3), ("retarget", "a", "c", "source", 3)]  # fmt: skip
+    transfer, retarget = rows
+    assert transfer["error_mm"] < 1e-4 and "own_style_error_mm" not in transfer
+    assert vertex_errors(own_basis, transfer_truth).mean() > 1e-2  # c's own basis would miss the truth
+    rig = linear_rig(*rigs["c"], w_c[:T])
+    assert transfer["rig_error_mm"] == pytest.approx(vertex_errors(rig, transfer_truth).mean(), abs=1e-9)
+    assert transfer["rig_error_mm"] > 1e-2
+    assert transfer["style_gap_mm"] == pytest.approx(vertex_errors(c.frames_face[:T], transfer_truth).mean())
+    assert retarget["error_mm"] < 1e-5
+    rig = linear_rig(*rigs["a"], w_c[:T])
+    assert retarget["rig_error_mm"] == pytest.approx(vertex_errors(rig, retarget_truth).mean(), abs=1e-9)
+    write_report([res], {"a": np.zeros(4), "b": np.zeros(4)}, tmp_path / "report")
+    md = (tmp_path / "report/table1.md").read_text()
+    assert f"| M | transfer, held-out target | 1 | {transfer['error_mm']:.4f} | " \
+           f"{transfer['rig_error_mm']:.4f} (linear rig) |" in md  # fmt: skip
+    assert "| M | retarget, held-out source | 1 |" in md and "| M | transfer | " not in md
+    table = list(csv.DictReader(open(tmp_path / "report/cross_identity.csv")))
+    assert [(r["task"], r["heldout"], r["own_style_error_mm"]) for r in table] == [
+        ("transfer", "target", ""), ("retarget", "source", "")]  # fmt: skip
+
+
 def test_per_model_evaluations_gather_into_the_same_table(tmp_path):
     import json
 
@@ -141,9 +225,13 @@ def test_the_scatter_pairs_each_single_model_with_its_own_identity_frames():
 
     rig = {"id2": np.zeros(3), "id10": np.zeros(2)}  # training order: id2 (frames 0-2), then id10 (3-4)
     multi = {"name": "CSWL", "identities": ["id2", "id10"], "frame_errors": np.arange(5.0)}
-    singles = [{"name": "single-id10", "identities": ["id10"], "frame_errors": np.array([10.0, 11.0])},
-               {"name": "single-id2", "identities": ["id2"], "frame_errors": np.array([20.0, 21.0, 22.0])}]
+    singles = [
+        {"name": "single-id10", "identities": ["id10"], "frame_errors": np.array([10.0, 11.0])},
+        {"name": "single-id2", "identities": ["id2"], "frame_errors": np.array([20.0, 21.0, 22.0])},
+    ]
     pairs = scatter_pairs([multi, *singles], rig)
-    assert [(m.tolist(), s.tolist()) for m, s in pairs] == [([3.0, 4.0], [10.0, 11.0]), ([0.0, 1.0, 2.0],
-                                                                                          [20.0, 21.0, 22.0])]
+    assert [(m.tolist(), s.tolist()) for m, s in pairs] == [
+        ([3.0, 4.0], [10.0, 11.0]),
+        ([0.0, 1.0, 2.0], [20.0, 21.0, 22.0]),
+    ]
     assert scatter_pairs(singles, rig) == []

@@ -10,7 +10,10 @@
 from __future__ import annotations
 
 import logging
+from collections.abc import Callable
+from contextlib import contextmanager
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -22,8 +25,9 @@ from .train import IdentityData, Trainer
 log = logging.getLogger("physface.evaluate")
 
 
-def load_model(model_path, meta_path, identities: list[IdentityData], device="cpu") -> Trainer:
-    """A trained model, wrapped in a Trainer over ``identities`` (the training identities, in training order)."""
+def load_model(model_path, meta_path, identities: list[IdentityData], device="cpu", bases_path=None) -> Trainer:
+    """A trained model, wrapped in a Trainer over ``identities`` (the training identities, in training order);
+    ``bases_path``: its bases.npz (default: beside ``model_path``), read for the network's basis_components."""
 
     from .io import InputError
     from .train import _model_config, load_model_meta
@@ -39,6 +43,7 @@ def load_model(model_path, meta_path, identities: list[IdentityData], device="cp
     except Exception as exc:
         raise InputError(model_path, f"cannot be loaded as the model of {meta_path} ({exc})") from exc
     tr.model.eval()
+    tr.use_stored_components(Path(model_path).with_name("bases.npz") if bases_path is None else bases_path)
     return tr
 
 
@@ -102,56 +107,80 @@ def tsne(codes: np.ndarray, seed: int = 0) -> np.ndarray:
     return np.asarray(TSNE(n_components=2, perplexity=perplexity, n_jobs=1, random_state=seed).fit(codes))
 
 
-def cross_identity(trainer: Trainer, trained_on: list[str], identities: dict, truth: dict, rigs: dict
-                   ) -> list[dict]:  # fmt: skip
+@contextmanager
+def in_style(trainer: Trainer, k: int, source: str):
+    """Identity k of ``trainer`` in training identity ``source``'s style while inside: yields the source's style
+    code (style_dim,); with expression_basis the source's actuation and jaw bases (``Trainer.styled_basis``,
+    resampled in canonical space) replace k's own, which come back on leaving."""
+    p = trainer.ids[k]
+    own = p.basis, p.jaw_basis
+    if p.basis is not None:
+        p.basis, p.jaw_basis = trainer.styled_basis(k, {source: 1.0})
+    try:
+        yield trainer.style_code({source: 1.0}).detach()
+    finally:
+        p.basis, p.jaw_basis = own
+
+
+def cross_identity(trainer: Trainer, trained_on: list[str], identities: dict, truth: dict, rigs: dict,
+                   unseen: Callable[[str], Trainer] | None = None) -> list[dict]:  # fmt: skip
     """Style-transfer and retargeting errors [mm] of one multi-identity model against the generator's truth.
 
     truth : {"transfer" | "retarget": {target: truth npz dict}} (keys ``sources``, ``face`` (S,T,V,3));
-    identities : name -> (IdentityData, test capture, weights dict); rigs : name -> (neutral (V,3),
-    expressions (K,V,3)) for the linear-rig retargeting baseline (may be empty).
+    identities : name -> (IdentityData, test capture, weights dict), the training identities and any held-out
+    ones (not in ``trained_on``); rigs : name -> (neutral (V,3), expressions (K,V,3)) for the linear-rig baselines
+    (may be empty); unseen : name -> the model driving that held-out identity through its own lattice and mapping
+    (``Trainer.for_inference``; None: no unseen targets).
 
     - transfer (target t, source s): t driven by its own projected test blendweights in s's learned style code
       (and s's actuation basis, resampled in canonical space, for a model with expression_basis);
       beside it the same model in t's own style and the capture of t itself (the style gap), both against the
       same truth.
-    - retarget (t, s): t in its own style driven by s's projected test blendweights; beside it t's linear rig
-      driven by the same weights.
-    Pairs whose identities the model was not trained on are skipped.
+    - transfer onto a held-out t (``heldout`` "target"): the same through ``unseen(t)``; t has no style code, so
+      beside it t's linear rig driven by its own weights (``rig_error_mm``) and its capture (the style gap).
+    - retarget (t, s): t in its own style driven by s's projected test blendweights, s a training or a held-out
+      identity (``heldout`` "source"); beside it t's linear rig driven by the same weights.
+    Pairs the model cannot score (a held-out style source, a held-out retargeting target) or whose identities
+    were not given are skipped. Every row has ``heldout``: None, "source" or "target".
     """
-    rows = []
+    rows, drivers = [], {}
     for task in ("transfer", "retarget"):
         for target, tr in truth.get(task, {}).items():
-            if target not in trained_on:
+            seen = target in trained_on
+            if not seen and (task == "retarget" or unseen is None or target not in identities):
                 continue
-            k = trained_on.index(target)
             for n, source in enumerate(np.asarray(tr["sources"]).astype(str)):
                 gt = tr["face"][n]
                 T = len(gt)
-                row = {"task": task, "target": target, "source": source, "frames": int(T)}
+                row = {"task": task, "target": target, "source": source, "frames": int(T),
+                       "heldout": None if seen else "target"}  # fmt: skip
                 if task == "transfer":
                     if source not in trained_on:
                         continue
                     b = identities[target][2]["test_weights"][:T]
-                    style = trainer.model.style_codes[trained_on.index(source)].detach()
-                    p = trainer.ids[k]  # with expression_basis the source's actuation and jaw bases go too
-                    own = p.basis, p.jaw_basis
-                    if p.basis is not None:
-                        p.basis, p.jaw_basis = trainer.styled_basis(k, {source: 1.0})
-                    try:
-                        row["error_mm"] = float(vertex_errors(reconstruct(trainer, k, b, style=style), gt).mean())
-                    finally:
-                        p.basis, p.jaw_basis = own
-                    row["own_style_error_mm"] = float(vertex_errors(reconstruct(trainer, k, b), gt).mean())
+                    if seen:
+                        model, k = trainer, trained_on.index(target)
+                    else:  # the model through the held-out identity's own lattice and mapping, built once
+                        if target not in drivers:
+                            drivers[target] = unseen(target)
+                        model, k = drivers[target], 0
+                    with in_style(model, k, source) as style:
+                        row["error_mm"] = float(vertex_errors(reconstruct(model, k, b, style=style), gt).mean())
+                    if seen:
+                        row["own_style_error_mm"] = float(vertex_errors(reconstruct(model, k, b), gt).mean())
+                    elif target in rigs:
+                        row["rig_error_mm"] = float(vertex_errors(linear_rig(*rigs[target], b), gt).mean())
                     row["style_gap_mm"] = float(vertex_errors(identities[target][1]["face"][:T], gt).mean())
                 else:
                     if source not in identities:
                         continue
+                    if source not in trained_on:
+                        row["heldout"] = "source"
+                    k = trained_on.index(target)
                     b = identities[source][2]["test_weights"][:T]
                     row["error_mm"] = float(vertex_errors(reconstruct(trainer, k, b), gt).mean())
                     if target in rigs:
-                        neutral, expr = rigs[target]
-                        rig = linear_rig(neutral, expr, b)
-                        row["rig_error_mm"] = float(vertex_errors(rig, gt).mean())
+                        row["rig_error_mm"] = float(vertex_errors(linear_rig(*rigs[target], b), gt).mean())
                 rows.append(row)
     return rows
 
@@ -163,12 +192,15 @@ def held_out_frames(train_data: IdentityData, test_capture: dict, test_weights: 
 
 
 def evaluate_model(name: str, model_path, meta_path, identities: dict, device="cpu", truth: dict | None = None,
-                   rigs: dict | None = None) -> dict:  # fmt: skip
+                   rigs: dict | None = None, bases_path=None) -> dict:  # fmt: skip
     """One trained model on the held-out test sequences of its training identities.
 
-    identities : name -> (training IdentityData, test capture dict, weights dict of project_blendshapes); truth,
-    rigs : see :func:`cross_identity`. Returns {name, identities (trained on), frame_errors (T_all,) [mm],
-    codes (n*S, M) and labels (n*S,) (multi-identity models; else None), cross (list of cross-identity rows)}.
+    identities : name -> (training IdentityData, test capture dict, weights dict of project_blendshapes), its
+    training identities and any held-out ones (cross-identity scores only); truth, rigs : see
+    :func:`cross_identity`; bases_path : the model's bases.npz (default: beside ``model_path``), the training
+    styles' bases that drive a held-out identity. Returns {name, identities (trained on), frame_errors (T_all,)
+    [mm], codes (n*S, M) and labels (n*S,) (multi-identity models; else None), cross (list of cross-identity
+    rows)}.
     """
 
     from .train import load_model_meta
@@ -182,7 +214,7 @@ def evaluate_model(name: str, model_path, meta_path, identities: dict, device="c
         raise InputError(meta_path, f"trained on {missing}, which the evaluation was not given")
     test_data = [held_out_frames(identities[n][0], identities[n][1], identities[n][2]["test_weights"])
                  for n in trained_on]  # fmt: skip
-    ev = load_model(model_path, meta_path, test_data, device=device)
+    ev = load_model(model_path, meta_path, test_data, device=device, bases_path=bases_path)
     errs = [vertex_errors(reconstruct(ev, k, d.weights), d.frames_face) for k, d in enumerate(test_data)]
     e = np.concatenate(errs)
     log.info("%s: %.4f mm over %d test frames", name, e.mean(), len(e))
@@ -191,9 +223,16 @@ def evaluate_model(name: str, model_path, meta_path, identities: dict, device="c
     if len(trained_on) > 1:
         train_w = np.concatenate([identities[n][2]["train_weights"] for n in trained_on])
         out["codes"], out["labels"] = modulation_codes(ev, train_w)
-        for row in cross_identity(ev, trained_on, identities, truth or {}, rigs or {}):
+
+        def unseen(target: str) -> Trainer:
+            d, test, w = identities[target]
+            data = held_out_frames(d, test, w["test_weights"])
+            return Trainer.for_inference(model_path, meta_path, data, device=device, bases_path=bases_path)
+
+        for row in cross_identity(ev, trained_on, identities, truth or {}, rigs or {}, unseen=unseen):
             out["cross"].append({"model": name, **row})
-            log.info("%s %s %s<-%s: %.4f mm", name, row["task"], row["target"], row["source"], row["error_mm"])
+            log.info("%s %s %s<-%s%s: %.4f mm", name, row["task"], row["target"], row["source"],
+                     f" (held-out {row['heldout']})" if row["heldout"] else "", row["error_mm"])  # fmt: skip
     return out
 
 
@@ -277,8 +316,8 @@ def write_report(results: list[dict], rig_residuals: dict[str, np.ndarray], out_
                           for n, v, sd, k in rows)
                 + _cross_markdown(cross)
             )  # fmt: skip
-        cols = ["model", "task", "target", "source", "frames", "error_mm", "own_style_error_mm", "style_gap_mm",
-                "rig_error_mm"]  # fmt: skip
+        cols = ["model", "task", "target", "source", "heldout", "frames", "error_mm", "own_style_error_mm",
+                "style_gap_mm", "rig_error_mm"]  # fmt: skip
         with atomic_path(out_dir / "cross_identity.csv") as tmp:
             fmt = lambda v: "" if v is None else (f"{v:.6f}" if isinstance(v, float) else str(v))  # noqa: E731
             tmp.write_text(",".join(cols) + "\n" + "".join(",".join(fmt(r.get(c)) for c in cols) + "\n" for r in cross))
@@ -295,31 +334,42 @@ def run_evaluation(models: list[tuple[str, str, str]], identities: dict[str, tup
     """Table 1, per-frame errors, T-SNE and style scores, and cross-identity errors where truth is given, for
     several models in one go (:func:`evaluate_model` per model, then :func:`write_report`).
 
-    models : (name, model.pt, model.json) per trained model; identities : name -> (training IdentityData,
-    test capture dict, weights dict of project_blendshapes); truth, rigs : see :func:`cross_identity`.
+    models : (name, model.pt, model.json) per trained model (its bases.npz beside model.pt); identities : name ->
+    (training IdentityData, test capture dict, weights dict of project_blendshapes), held-out ones too (their
+    cross-identity scores; the rig row takes the identities some model was trained on); truth, rigs : see
+    :func:`cross_identity`.
     """
     from tqdm.auto import tqdm
 
     results = [evaluate_model(name, mp, mm, identities, device=device, truth=truth, rigs=rigs)
                for name, mp, mm in tqdm(models, desc="evaluate", disable=not progress)]  # fmt: skip
-    return write_report(results, {n: w["test_residual_mm"] for n, (_, _, w) in identities.items()}, out_dir, seed)
+    trained = {n for r in results for n in r["identities"]}
+    rig = {n: w["test_residual_mm"] for n, (_, _, w) in identities.items() if n in trained}
+    return write_report(results, rig, out_dir, seed)
+
+
+#: the cross-identity table's row groups: (task, held-out side, baseline key, baseline label, task label)
+CROSS_GROUPS = (("transfer", None, "own_style_error_mm", "own style", "transfer"),
+                ("transfer", "target", "rig_error_mm", "linear rig", "transfer, held-out target"),
+                ("retarget", None, "rig_error_mm", "linear rig", "retarget"),
+                ("retarget", "source", "rig_error_mm", "linear rig", "retarget, held-out source"))  # fmt: skip
 
 
 def _cross_markdown(cross: list[dict]) -> str:
-    """Mean error per model and task of the cross-identity rows, with the baselines, as a markdown table."""
+    """Mean error per model and task (pairs of training identities, a held-out target, a held-out source) of the
+    cross-identity rows, with the baselines, as a markdown table."""
     if not cross:
         return ""
-    out = ("\n| Model | Task | Pairs | Error (mm) | Baseline (mm) |\n|---|---|---|---|---|\n")
+    out = "\n| Model | Task | Pairs | Error (mm) | Baseline (mm) |\n|---|---|---|---|---|\n"
     for model in dict.fromkeys(r["model"] for r in cross):
-        for task, base, label in (("transfer", "own_style_error_mm", "own style"),
-                                  ("retarget", "rig_error_mm", "linear rig")):  # fmt: skip
-            rs = [r for r in cross if r["model"] == model and r["task"] == task]
+        for task, side, base, label, title in CROSS_GROUPS:
+            rs = [r for r in cross if r["model"] == model and r["task"] == task and r.get("heldout") == side]
             if not rs:
                 continue
             err = np.mean([r["error_mm"] for r in rs])
             b = [r[base] for r in rs if base in r]
             btxt = f"{np.mean(b):.4f} ({label})" if b else "-"
-            out += f"| {model} | {task} | {len(rs)} | {err:.4f} | {btxt} |\n"
+            out += f"| {model} | {title} | {len(rs)} | {err:.4f} | {btxt} |\n"
     return out
 
 

@@ -55,7 +55,10 @@ def load_inputs(identities, hexmesh, embedding, capture, test, meta, weights, ma
 def identity_options(func):
     """The per-identity input options shared by evaluate and evaluate-model."""
     opts = [
-        click.option("--identity", "identities", multiple=True, required=True, help="Training identity (repeat)."),
+        click.option("--identity", "identities", multiple=True, required=True,
+                     help="Identity (repeat): the models' training identities and, for the cross-identity scores, "
+                          "held-out ones (retargeting sources, transfer targets driven through their own lattice "
+                          "and mapping)."),
         click.option("--hexmesh", multiple=True, required=True, help="hexmesh.npz per identity."),
         click.option("--embedding", multiple=True, required=True, help="embedding.npz per identity."),
         click.option("--capture", multiple=True, required=True, help="capture/train.npz per identity."),
@@ -104,7 +107,10 @@ def command(identities, hexmesh, embedding, capture, test, meta, weights, mappin
     Writes table1.csv / table1.md (mean per-vertex error in mm, with the linear blendshape rig), errors.npz
     (per-frame errors), scatter.png (single vs multi identity), tsne.png, disentanglement.json and
     cross_identity.csv: style-transfer and retargeting errors against --transfer-truth / --retarget-truth
-    (synthetic identities only; with --expressions also the linear rig's retargeting error).
+    (synthetic identities only; with --expressions also the linear rig's retargeting error). An --identity the
+    models were not trained on (held out) is scored as a retargeting source onto training identities and as a
+    transfer target in a training identity's style (its own lattice, mapping and expressions; the styles' bases
+    from the bases.npz beside each model); it is left out of the rig row.
 
     Example:
 

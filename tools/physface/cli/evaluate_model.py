@@ -10,19 +10,28 @@ from .options import IN_FILE, OUT_DIR, common_options
 
 @click.command("evaluate-model")
 @identity_options
-@click.option("--model", "model_spec", required=True,
-              help="NAME=model.pt: the model's name in the tables (e.g. CSWL, single-id0) and its file, as evaluate.")
+@click.option(
+    "--model",
+    "model_spec",
+    required=True,
+    help="NAME=model.pt: the model's name in the tables (e.g. CSWL, single-id0) and its file, as evaluate.",
+)
 @click.option("--model-meta", required=True, type=IN_FILE, help="Its model.json.")
+@click.option("--model-bases", type=IN_FILE, default=None,
+              help="Its bases.npz (the training styles' actuation bases, which drive a held-out identity) "
+                   "[beside the model].")  # fmt: skip
 @click.option("--out-dir", required=True, type=OUT_DIR, help="Output folder.")
 @click.option("--threads", type=int, default=1, show_default=True, help="Torch CPU threads.")
 @common_options(seed=False)
 def command(identities, hexmesh, embedding, capture, test, meta, weights, mapping, mapping_meta, expressions,
-            transfer_truth, retarget_truth, model_spec, model_meta, out_dir, threads, device, progress):  # fmt: skip
+            transfer_truth, retarget_truth, model_spec, model_meta, model_bases, out_dir, threads, device,
+            progress):  # fmt: skip
     """Evaluate one trained model (what `physface evaluate` does per model), for `physface evaluate-report`.
 
     Writes evaluation.npz (frame_errors: per test frame of its training identities [mm]; codes, labels: the
     modulation codes of every training blendweight vector with each style code) and evaluation.json (name,
-    identities, cross: style-transfer and retargeting rows against the given truth).
+    identities, cross: style-transfer and retargeting rows against the given truth, held-out identities among
+    --identity as retargeting sources and transfer targets).
 
     Example:
 
@@ -47,5 +56,5 @@ def command(identities, hexmesh, embedding, capture, test, meta, weights, mappin
 
     data, cross, rigs = load_inputs(identities, hexmesh, embedding, capture, test, meta, weights, mapping,
                                     mapping_meta, expressions, transfer_truth, retarget_truth)  # fmt: skip
-    save_model_evaluation(evaluate_model(name, model, model_meta, data, device=device, truth=cross, rigs=rigs),
-                          out_dir)  # fmt: skip
+    save_model_evaluation(evaluate_model(name, model, model_meta, data, device=device, truth=cross, rigs=rigs,
+                                         bases_path=model_bases), out_dir)  # fmt: skip
