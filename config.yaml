@@ -96,8 +96,10 @@ synth:
   protrusion_max_mm: 3.0          # saturation of the jaw protrusion [mm]
   muscle_radius_mm: 9.0           # muscle tube radius [mm]
   muscle_depth_mm: 4.0            # muscle depth under the skin [mm]
-  transfer_pairs: [[id0, id1], [id1, id0]]  # [target, source]: target geometry, source style
-  retarget_pairs: [[id0, id1], [id1, id0]]  # [target, source]: target geometry+style, source blendweights
+  # held-out id6 (evaluation): a transfer target in two training styles through its own lattice and mapping, and
+  # its blendweights a retargeting source onto two training identities
+  transfer_pairs: [[id0, id1], [id1, id0], [id6, id0], [id6, id1]]  # [target, source]: target geometry, source style
+  retarget_pairs: [[id0, id1], [id1, id0], [id0, id6], [id1, id6]]  # [target, source]: target geometry+style, source blendweights
   pair_frames: 50                 # transfer/retarget truth on the first 50 test frames
   contact_sheet: true             # render capture/contact_sheet.png
 

@@ -89,29 +89,43 @@ def test_table1_has_every_variant_and_the_rig(run):
 
 def test_cross_identity_errors_for_every_multi_identity_model(run):
     rows = list(csv.DictReader(open(run / "results/all/evaluate/table1/cross_identity.csv")))
-    got = {(r["model"], r["task"], r["target"], r["source"]) for r in rows}
+    got = {(r["model"], r["task"], r["target"], r["source"], r["heldout"]) for r in rows}
     multi = ("N", "CSWL", "N-seed1", "CSWL-seed1")  # experiments.cross_identity, with both seeds of Table 1
-    assert got == {(m, t, "id0", "id1") for m in multi for t in ("transfer", "retarget")}
+    # tests/e2e/config.yaml: id0 and id1 trained on; held-out id3 an unseen transfer target in id0's style (its own
+    # lattice and mapping) and a retargeting source onto id0
+    pairs = {("transfer", "id0", "id1", ""), ("retarget", "id0", "id1", ""), ("transfer", "id3", "id0", "target"),
+             ("retarget", "id0", "id3", "source")}  # fmt: skip
+    assert got == {(m, *p) for m in multi for p in pairs}
     for r in rows:
         assert 0 < float(r["error_mm"]) < 20 and r["frames"] == "10"
-        base = r["own_style_error_mm"] if r["task"] == "transfer" else r["rig_error_mm"]
+        base = r["own_style_error_mm"] if r["task"] == "transfer" and not r["heldout"] else r["rig_error_mm"]
         assert 0 < float(base) < 20
-    # the baselines recomputed here from the stage files: the linear rig of id0 driven by id1's projected test
-    # weights, and id0's own capture, each against the generator's truth
-    V0 = np.load(run / "results/id0/capture/face.npz")["vertices"]
-    E = np.load(run / "results/id0/capture/expressions.npz")["face"]
-    b = np.load(run / "results/id1/project_blendshapes/weights.npz")["test_weights"][:10]
-    rig = V0[None] + np.einsum("tk,kvc->tvc", b, E - V0[None])
-    gt = np.load(run / "results/id0/truth/retarget.npz")["face"][0]
-    transfer_gt = np.load(run / "results/id0/truth/transfer.npz")["face"][0]
-    own = np.load(run / "results/id0/capture/test.npz")["face"][:10]
+    # the baselines recomputed here from the stage files: the target's linear rig driven by the source's projected
+    # test weights (retarget; a held-out transfer target: its own), and the target's own capture, each against
+    # the generator's truth
+
+    def rig(target, driver):
+        V0 = np.load(run / f"results/{target}/capture/face.npz")["vertices"]
+        E = np.load(run / f"results/{target}/capture/expressions.npz")["face"]
+        b = np.load(run / f"results/{driver}/project_blendshapes/weights.npz")["test_weights"][:10]
+        return V0[None] + np.einsum("tk,kvc->tvc", b, E - V0[None])
+
+    def truth(r):
+        t = np.load(run / f"results/{r['target']}/truth/{r['task']}.npz")
+        return t["face"][list(t["sources"]).index(r["source"])]
+
     for r in rows:
+        err = lambda a, b: pytest.approx(np.linalg.norm(a - b, axis=-1).mean(), abs=1e-5)  # noqa: E731
         if r["task"] == "retarget":
-            assert float(r["rig_error_mm"]) == pytest.approx(np.linalg.norm(rig - gt, axis=-1).mean(), abs=1e-5)
+            assert float(r["rig_error_mm"]) == err(rig(r["target"], r["source"]), truth(r))
         else:
-            assert float(r["style_gap_mm"]) == pytest.approx(np.linalg.norm(own - transfer_gt, axis=-1).mean(),
-                                                             abs=1e-5)  # fmt: skip
-    assert "| CSWL | transfer | 1 |" in (run / "results/all/evaluate/table1/table1.md").read_text()
+            own = np.load(run / f"results/{r['target']}/capture/test.npz")["face"][:10]
+            assert float(r["style_gap_mm"]) == err(own, truth(r))
+            if r["heldout"]:
+                assert float(r["rig_error_mm"]) == err(rig(r["target"], r["target"]), truth(r))
+    md = (run / "results/all/evaluate/table1/table1.md").read_text()
+    for task in ("transfer", "retarget", "transfer, held-out target", "retarget, held-out source"):
+        assert f"| CSWL | {task} | 1 |" in md, task
 
 
 def test_inference_examples_are_intersection_free_with_ipc_and_show_each_effect(run):

@@ -98,9 +98,12 @@ import_ict: {{facekit: /nowhere/FaceXModel, bones: /nowhere/bones}}
         w = re.search(r"wildcards: identity=(\w+)", body)
         if w:
             by_rule.setdefault(rule, set()).add(w.group(1))
-    synthetic = set(re.findall(r"train: \[([^\]]*)\]", (ROOT / "tests/e2e/config.yaml").read_text())[0].replace(
-        " ", "").split(","))  # fmt: skip
-    assert by_rule["synth"] == synthetic
+    import yaml
+
+    synth = yaml.safe_load((ROOT / "tests/e2e/config.yaml").read_text())["synth"]
+    # the held-out synthetic identity (id3) is evaluated too: a retargeting source and an unseen transfer target
+    assert synth["identities"]["heldout"] == ["id3"]
+    assert by_rule["synth"] == set(synth["identities"]["train"]) | {"id3"}
     assert by_rule["import_capture"] == {"anna"} and by_rule["import_ict"] == {"ict0"}
     assert {"anna", "ict0"} <= by_rule["project_blendshapes"]
     assert f"--folder {folder} --name anna" in out
@@ -108,3 +111,6 @@ import_ict: {{facekit: /nowhere/FaceXModel, bones: /nowhere/bones}}
     ev = re.search(r"physface evaluate-model .*", out).group(0)
     assert "--identity anna" in ev and "--identity ict0" in ev
     assert "--transfer-truth anna=" not in ev and "--transfer-truth ict0=" not in ev
+    assert "--identity id3 " in ev and "--weights results/id3/project_blendshapes/weights.npz" in ev
+    assert "--transfer-truth id3=results/id3/truth/transfer.npz" in ev
+    assert "--model-bases results/all/train_actuation/CSWL/bases.npz" in ev

@@ -16,8 +16,8 @@ synth:
   sim_spacing_mm: 12.0
   face_vertices: 1200
   bone_vertices: 400
-  transfer_pairs: [[id0, id1]]
-  retarget_pairs: [[id0, id1]]
+  transfer_pairs: [[id0, id1], [id3, id0]]  # id3 held out: an unseen target in id0's style
+  retarget_pairs: [[id0, id1], [id0, id3]]  # id3 held out: a retargeting source
 
 voxelize:
   spacing_mm: 12.0

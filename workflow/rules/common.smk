@@ -75,7 +75,23 @@ if not TRAIN_IDENTITIES:
     raise WorkflowError(
         "no training identity: synth.identities.train and imported.train are both empty"
     )
-TRUTH_IDENTITIES = [i for i in TRAIN_IDENTITIES if i in SYNTH_IDENTITIES]
+# held-out synthetic identities in a truth pair a model can score: a retargeting source onto a training identity,
+# or a transfer target in a training identity's style (driven through its own lattice and mapping)
+SCORED_HELDOUT = [
+    i
+    for i in HELDOUT_IDENTITIES
+    if i in SYNTH_IDENTITIES
+    and (
+        any(
+            s == i and t in TRAIN_IDENTITIES
+            for t, s in config["synth"]["retarget_pairs"]
+        )
+        or any(
+            t == i and s in TRAIN_IDENTITIES
+            for t, s in config["synth"]["transfer_pairs"]
+        )
+    )
+]
 
 
 def names_regex(names):
@@ -212,32 +228,46 @@ def table_models(table):
     return seeded(model_names(config["experiments"]["table1"]), TABLE1_SEEDS)
 
 
-def evaluate_inputs(models):
-    """What evaluating the models needs: per training identity its stage outputs, and the models."""
+def evaluation_identities(model):
+    """The identities evaluating a model reads: the training identities, and for a model scored on the
+    cross-identity tasks the scored held-out ones."""
+    cross = model_seed(model)[0] in config["experiments"]["cross_identity"]
+    return TRAIN_IDENTITIES + (SCORED_HELDOUT if cross else [])
+
+
+def truth_identities(model):
+    """The evaluation identities with the generator's truth (synthetic ones)."""
+    return [i for i in evaluation_identities(model) if i in SYNTH_IDENTITIES]
+
+
+def evaluate_inputs(model):
+    """What evaluating a model needs: per evaluation identity its stage outputs and the synthetic identities'
+    truth, the model and its styles' bases."""
+    ids = evaluation_identities(model)
     files = {
-        k: [identity_inputs(i)[k] for i in TRAIN_IDENTITIES]
-        for k in PER_IDENTITY_INPUTS + ("test",)
+        k: [identity_inputs(i)[k] for i in ids]
+        for k in PER_IDENTITY_INPUTS + ("test", "expressions")
     }
-    files["expressions"] = [
-        expand(rules.synth.output.expressions, identity=i)[0] for i in TRAIN_IDENTITIES
-    ]
     files["truth"] = [
-        expand(rules.synth.output.truth, identity=i)[0] for i in TRUTH_IDENTITIES
+        expand(rules.synth.output.truth, identity=i)[0] for i in truth_identities(model)
     ]
-    files["models"] = expand(rules.train_actuation.output.model, model=models)
-    files["model_metas"] = expand(rules.train_actuation.output.meta, model=models)
+    files["models"] = expand(rules.train_actuation.output.model, model=model)
+    files["model_metas"] = expand(rules.train_actuation.output.meta, model=model)
+    files["model_bases"] = expand(rules.train_actuation.output.bases, model=model)
     return files
 
 
 def evaluate_args(inputs, model):
     """The per-identity options of physface evaluate-model."""
     args = per_identity_args(
-        inputs, TRAIN_IDENTITIES, PER_IDENTITY_INPUTS + ("test", "expressions")
+        inputs,
+        evaluation_identities(model),
+        PER_IDENTITY_INPUTS + ("test", "expressions"),
     )
     if model_seed(model)[0] not in config["experiments"]["cross_identity"]:
         return args
     # synthetic identities carry cross-identity truth (style transfer, retargeting)
-    for ident, truth in zip(TRUTH_IDENTITIES, inputs["truth"]):
+    for ident, truth in zip(truth_identities(model), inputs["truth"]):
         args += f" --transfer-truth {ident}={truth}/transfer.npz --retarget-truth {ident}={truth}/retarget.npz"
     return args
 

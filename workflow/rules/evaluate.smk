@@ -1,6 +1,8 @@
 # Evaluation (paper 5.1): Table 1, single vs multi-identity scatter, T-SNE and style scores.
-# Needs: the trained models and, per training identity, its test capture, test blendweights, expressions and
-#        (synthetic identities) the generator's transfer/retarget truth.
+# Needs: the trained models (and their bases.npz) and, per training identity, its test capture, test blendweights,
+#        expressions and (synthetic identities) the generator's transfer/retarget truth; for the models of
+#        experiments.cross_identity the same of each held-out synthetic identity in a scored pair (a retargeting
+#        source onto a training identity, or a transfer target in a training identity's style).
 # Makes: results/all/evaluate/models/{model}/evaluation.{npz,json} (one model: test errors, modulation codes,
 #        cross-identity errors; models evaluate side by side) and results/all/evaluate/{table}/{table1.csv,
 #        table1.md, errors.npz, scatter.png, tsne.png, disentanglement.json, cross_identity.csv}
@@ -9,7 +11,7 @@
 
 rule evaluate_model:
     input:
-        unpack(lambda wildcards: evaluate_inputs([wildcards.model])),
+        unpack(lambda wildcards: evaluate_inputs(wildcards.model)),
     output:
         npz="results/all/evaluate/models/{model}/evaluation.npz",
         json="results/all/evaluate/models/{model}/evaluation.json",
@@ -30,6 +32,7 @@ rule evaluate_model:
         out_dir=lambda wildcards, output: os.path.dirname(output.npz),
     shell:
         "physface evaluate-model {params.args} --model {wildcards.model}={input.models[0]} --model-meta {input.model_metas[0]}"
+        " --model-bases {input.model_bases[0]}"
         " --threads {threads} --device {params.device} --out-dir {params.out_dir}"
         " -v --no-progress 2> {log}"
 

@@ -443,7 +443,8 @@ properties:
         minimum: 0
       transfer_pairs:
         description: '[target, source] pairs: the target''s geometry performing the source''s style on the target''s
-          test curves (style-transfer truth).'
+          test curves (style-transfer truth). Evaluation scores the pairs with a training source; a held-out target
+          is driven through its own lattice and mapping.'
         type: array
         items: &id001
           type: array
@@ -459,7 +460,8 @@ properties:
           - id0
       retarget_pairs:
         description: '[target, source] pairs: the target''s geometry and style driven by the source''s test blendweights
-          (retargeting truth).'
+          (retargeting truth). Evaluation scores those with a training target; the source may be held out (its
+          projected test blendweights drive the target).'
         type: array
         items: *id001
         default:
