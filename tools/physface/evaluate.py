@@ -13,7 +13,6 @@ import logging
 from collections.abc import Callable
 from contextlib import contextmanager
 from dataclasses import replace
-from pathlib import Path
 
 import numpy as np
 import torch
@@ -25,9 +24,8 @@ from .train import IdentityData, Trainer
 log = logging.getLogger("physface.evaluate")
 
 
-def load_model(model_path, meta_path, identities: list[IdentityData], device="cpu", bases_path=None) -> Trainer:
-    """A trained model, wrapped in a Trainer over ``identities`` (the training identities, in training order);
-    ``bases_path``: its bases.npz (default: beside ``model_path``), read for the network's basis_components."""
+def load_model(model_path, meta_path, identities: list[IdentityData], device="cpu") -> Trainer:
+    """A trained model, wrapped in a Trainer over ``identities`` (the training identities, in training order)."""
 
     from .io import InputError
     from .train import _model_config, load_model_meta
@@ -43,7 +41,6 @@ def load_model(model_path, meta_path, identities: list[IdentityData], device="cp
     except Exception as exc:
         raise InputError(model_path, f"cannot be loaded as the model of {meta_path} ({exc})") from exc
     tr.model.eval()
-    tr.use_stored_components(Path(model_path).with_name("bases.npz") if bases_path is None else bases_path)
     return tr
 
 
@@ -214,7 +211,7 @@ def evaluate_model(name: str, model_path, meta_path, identities: dict, device="c
         raise InputError(meta_path, f"trained on {missing}, which the evaluation was not given")
     test_data = [held_out_frames(identities[n][0], identities[n][1], identities[n][2]["test_weights"])
                  for n in trained_on]  # fmt: skip
-    ev = load_model(model_path, meta_path, test_data, device=device, bases_path=bases_path)
+    ev = load_model(model_path, meta_path, test_data, device=device)
     errs = [vertex_errors(reconstruct(ev, k, d.weights), d.frames_face) for k, d in enumerate(test_data)]
     e = np.concatenate(errs)
     log.info("%s: %.4f mm over %d test frames", name, e.mean(), len(e))
