@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 from physface.evaluate import disentanglement, load_model, modulation_codes, reconstruct, tsne, vertex_errors
-from physface.train import Trainer
+from physface.train import Inference, Trainer
 from test_train import _config, _identity
 
 
@@ -123,7 +123,7 @@ def test_held_out_identities_are_retargeting_sources_and_unseen_transfer_targets
         tr.ids[1].basis = load_bases(tmp_path / "bases.npz", ["a", "b"], 2)["b"][1]
         transfer_truth = tr.predict(1, f3, weights=w3, warm=False)[0].numpy() + shift
         retarget_truth = tr.predict(0, f3, weights=w3, warm=False)[0].numpy()
-        inf = Trainer.for_inference(tmp_path / "m.pt", tmp_path / "m.json", c)
+        inf = Inference(tmp_path / "m.pt", tmp_path / "m.json", c)
         code = inf.style_code({"b": 1.0}).expand(T, -1)
         own_basis = inf.predict(0, f3, weights=w3, style=code, warm=False)[0].numpy()
     identities = {d.name: (d, {"face": d.frames_face, "mandible": d.frames_jaw},

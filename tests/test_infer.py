@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 from physface.infer import InferConfig, animate, parse_style, region_mask
-from physface.train import Trainer
+from physface.train import Inference, Trainer
 from test_train import _config, _identity
 
 
@@ -35,7 +35,7 @@ def test_style_specifications():
 
 def test_style_blend_interpolates_and_paralysis_stills_its_region(trained):
     ids, model, meta = trained
-    inf = Trainer.for_inference(model, meta, ids[1])
+    inf = Inference(model, meta, ids[1])
     with pytest.raises(ValueError, match="unknown style"):
         inf.style_code({"zz": 1.0})
     w = np.tile([[0.9, 0.6]], (2, 1))
@@ -147,8 +147,8 @@ def test_osteotomy_face_follows_the_shrunk_mandible(trained):
     data = IdentityData(name="c", hexmesh=mesh, embedding=emb, faces=emb.faces["face"], jaw_frame=np.eye(4),
                         frames_face=neutral[None], frames_jaw=np.eye(4)[None], weights=np.zeros((1, 2)))  # fmt: skip
     w = np.tile([[0.5, 0.5]], (2, 1))
-    before = Trainer.for_inference(model, meta, data)
-    after = Trainer.for_inference(model, meta, data)
+    before = Inference(model, meta, data)
+    after = Inference(model, meta, data)
     about = np.array([5.0, 3.0, 2.0])  # the mandible's centre
     shift = apply_osteotomy(after, 0.5, about)
     fa = animate(before, w, before.style_code({"a": 1.0}), InferConfig())["noipc"].face[0]

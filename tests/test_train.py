@@ -434,3 +434,80 @@ def test_the_canonical_space_and_the_warp_with_an_analytic_map(identities, varia
         assert p.R is None
     np.testing.assert_allclose(A[0], want, atol=1e-5)
     np.testing.assert_allclose(A[1], want, atol=1e-5)
+
+
+def test_frame_components_are_what_the_basis_misses():
+    """frame_components: frames made of the basis plus two hidden fields give two components that span exactly the
+    hidden fields' part outside the basis, are orthogonal to the basis (Frobenius norm of the 3x3 actuations), and
+    have coefficients of RMS 1 over the frames; more components than frames is refused."""
+    from physface.io import InputError
+    from physface.train import SYM6_WEIGHTS, frame_components
+
+    g = torch.Generator().manual_seed(0)
+    n, T = 50, 12
+    basis = torch.randn(3, n, 6, generator=g)
+    hidden = torch.randn(2, n, 6, generator=g)
+    b, q = torch.rand(T, 3, generator=g), torch.randn(T, 2, generator=g)
+    targets = torch.einsum("tk,kni->tni", b, basis) + torch.einsum("tj,jni->tni", q, hidden)
+    P = frame_components(basis, targets, 2)
+    assert P.shape == (2, n, 6)
+    w = torch.tensor(SYM6_WEIGHTS).sqrt()
+
+    def flat(a):
+        return (a.double() * w.double()).reshape(len(a), -1)
+
+    Bf, Pf, Hf, Xf = flat(basis), flat(P), flat(hidden), flat(targets)
+    assert (Pf @ Bf.T).abs().max() < 1e-3 * Pf.norm() * Bf.norm(dim=1).max()
+    # the frames less their basis fit lie in the components' span
+    fit = torch.linalg.lstsq(torch.cat([Bf, Pf]).T, Xf.T).solution
+    resid = Xf - fit.T @ torch.cat([Bf, Pf])
+    assert resid.norm() < 1e-4 * Xf.norm(), float(resid.norm() / Xf.norm())
+    # coefficients of the residuals on the components: RMS 1 each
+    R = Xf - torch.linalg.lstsq(Bf.T, Xf.T).solution.T @ Bf
+    coef = R @ Pf.T / (Pf * Pf).sum(1)
+    assert torch.allclose(coef.pow(2).mean(0), torch.ones(2, dtype=coef.dtype), rtol=1e-3)
+    # and the hidden fields' part outside the basis is in the components' span
+    Hr = Hf - torch.linalg.lstsq(Bf.T, Hf.T).solution.T @ Bf
+    Hres = Hr - torch.linalg.lstsq(Pf.T, Hr.T).solution.T @ Pf
+    assert Hres.norm() < 1e-4 * Hr.norm()
+    with pytest.raises(InputError, match="at least as many training frames"):
+        frame_components(basis, targets, T + 1)
+
+
+def test_basis_components_train_store_and_come_back(identities, tmp_path, caplog):
+    """basis_components: the basis gains J rows from the training frames, weighed by J more mixing outputs that
+    start at 0; a model read back without its training frames takes them from its stored bases (the same
+    field), refuses to run without them, and an identity it was not trained on keeps zeros with a warning."""
+    from dataclasses import replace as dc_replace
+
+    from physface.io import InputError
+    from physface.train import save_bases
+
+    ids = [dc_replace(d, sequence=np.repeat([0, 1], 3), expressions=e.expressions)
+           for d, e in zip(identities, _with_expressions(identities))]  # fmt: skip
+    net = dict(width=32, depth=2, code_width=16, style_dim=4, omega0=3.0, basis_mixing=True, basis_components=2)
+    cfg = _config(expression_basis=True, variant="CS", network=net, val_sequences=1, fit_steps=5, fit_points=64)
+    tr = Trainer(ids, cfg)
+    p = tr.ids[0]
+    assert p.basis.shape == (4, p.X.shape[0], 6) and float(p.basis[2:].abs().max()) > 0
+    b = p.weights[:2]
+    with torch.no_grad():
+        c = tr.model.mixing_weights(tr.model.code(b, tr.model.style_codes[0].expand(2, -1)), b)
+    assert c.shape == (2, 4) and float((c[:, :2] - b).abs().max()) < 0.05 and float(c[:, 2:].abs().max()) < 0.05
+    save_bases(tmp_path / "bases.npz", tr.style_bases())
+    ev = Trainer(ids, cfg.for_evaluation())
+    ev.model.load_state_dict(tr.model.state_dict())
+    assert float(ev.ids[0].basis[2:].abs().max()) == 0.0
+    with pytest.raises(InputError, match="basis_components"):
+        ev.use_stored_components(tmp_path / "missing.npz")
+    ev.use_stored_components(tmp_path / "bases.npz")
+    for q, r in zip(ev.ids, tr.ids):
+        assert torch.allclose(q.basis, r.basis, atol=2e-3 * float(r.basis.abs().max()))
+    with torch.no_grad():
+        A0, A1 = tr.constraints(0, b)[1], ev.constraints(0, b)[1]
+    assert torch.allclose(A0, A1, atol=1e-3)
+    other = Trainer([dc_replace(ids[0], name="c")], cfg.for_evaluation())
+    other.net_config, other.style_names = tr.net_config, ["a", "b"]
+    with caplog.at_level("WARNING", logger="physface.train"):
+        other.use_stored_components(tmp_path / "bases.npz")
+    assert "not one the model was trained on" in caplog.text and float(other.ids[0].basis[2:].abs().max()) == 0.0

@@ -13,19 +13,21 @@ import logging
 from collections.abc import Callable
 from contextlib import contextmanager
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import torch
 
 from .blendshapes import linear_rig
 from .config import split_seed
-from .train import IdentityData, Trainer
+from .train import IdentityData, Inference, Trainer
 
 log = logging.getLogger("physface.evaluate")
 
 
-def load_model(model_path, meta_path, identities: list[IdentityData], device="cpu") -> Trainer:
-    """A trained model, wrapped in a Trainer over ``identities`` (the training identities, in training order)."""
+def load_model(model_path, meta_path, identities: list[IdentityData], device="cpu", bases_path=None) -> Trainer:
+    """A trained model, wrapped in a Trainer over ``identities`` (the training identities, in training order);
+    ``bases_path``: its bases.npz (default: beside ``model_path``), read for the network's basis_components."""
 
     from .io import InputError
     from .train import _model_config, load_model_meta
@@ -41,6 +43,7 @@ def load_model(model_path, meta_path, identities: list[IdentityData], device="cp
     except Exception as exc:
         raise InputError(model_path, f"cannot be loaded as the model of {meta_path} ({exc})") from exc
     tr.model.eval()
+    tr.use_stored_components(Path(model_path).with_name("bases.npz") if bases_path is None else bases_path)
     return tr
 
 
@@ -127,7 +130,7 @@ def cross_identity(trainer: Trainer, trained_on: list[str], identities: dict, tr
     identities : name -> (IdentityData, test capture, weights dict), the training identities and any held-out
     ones (not in ``trained_on``); rigs : name -> (neutral (V,3), expressions (K,V,3)) for the linear-rig baselines
     (may be empty); unseen : name -> the model driving that held-out identity through its own lattice and mapping
-    (``Trainer.for_inference``; None: no unseen targets).
+    (``Inference``; None: no unseen targets).
 
     - transfer (target t, source s): t driven by its own projected test blendweights in s's learned style code
       (and s's actuation basis, resampled in canonical space, for a model with expression_basis);
@@ -211,7 +214,7 @@ def evaluate_model(name: str, model_path, meta_path, identities: dict, device="c
         raise InputError(meta_path, f"trained on {missing}, which the evaluation was not given")
     test_data = [held_out_frames(identities[n][0], identities[n][1], identities[n][2]["test_weights"])
                  for n in trained_on]  # fmt: skip
-    ev = load_model(model_path, meta_path, test_data, device=device)
+    ev = load_model(model_path, meta_path, test_data, device=device, bases_path=bases_path)
     errs = [vertex_errors(reconstruct(ev, k, d.weights), d.frames_face) for k, d in enumerate(test_data)]
     e = np.concatenate(errs)
     log.info("%s: %.4f mm over %d test frames", name, e.mean(), len(e))
@@ -224,7 +227,7 @@ def evaluate_model(name: str, model_path, meta_path, identities: dict, device="c
         def unseen(target: str) -> Trainer:
             d, test, w = identities[target]
             data = held_out_frames(d, test, w["test_weights"])
-            return Trainer.for_inference(model_path, meta_path, data, device=device, bases_path=bases_path)
+            return Inference(model_path, meta_path, data, device=device, bases_path=bases_path)
 
         for row in cross_identity(ev, trained_on, identities, truth or {}, rigs or {}, unseen=unseen):
             out["cross"].append({"model": name, **row})

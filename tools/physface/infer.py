@@ -24,7 +24,7 @@ from tqdm.auto import tqdm
 from .config import build_config
 from .contact import ContactConfig, ContactSolver, solve_sequence
 from .io import InputError
-from .train import Trainer
+from .train import ModelDriver
 
 log = logging.getLogger("physface.infer")
 
@@ -102,10 +102,10 @@ class Animation:
     jaw: np.ndarray | None = None
 
 
-def animate(trainer: Trainer, weights: np.ndarray, style: torch.Tensor, cfg: InferConfig, ipc: bool = False,
+def animate(trainer: ModelDriver, weights: np.ndarray, style: torch.Tensor, cfg: InferConfig, ipc: bool = False,
             lip_mask: np.ndarray | None = None, paralysis: np.ndarray | None = None, progress: bool = False,
             jaw_offset: np.ndarray | None = None) -> dict[str, Animation]:  # fmt: skip
-    """Animate identity 0 of ``trainer`` (from Trainer.for_inference). Returns {"noipc": ..., "ipc": ...}.
+    """Animate identity 0 of ``trainer`` (an Inference, or a Trainer). Returns {"noipc": ..., "ipc": ...}.
 
     ``jaw_offset`` (4,4): a rigid mandible motion applied before the model's jaw transform in every frame (e.g.
     :func:`jaw_closing` to press the lips together)."""
@@ -233,7 +233,7 @@ def load_weights(path, key: str | None, n_expressions: int) -> np.ndarray:
     return w
 
 
-def apply_osteotomy(trainer: Trainer, scale: float, about: np.ndarray) -> float:
+def apply_osteotomy(trainer: ModelDriver, scale: float, about: np.ndarray) -> float:
     """Osteotomy: the mandible reshaped by scaling about ``about`` (e.g. its hinge origin). The tissue keeps its
     material space and its attachment to the bone; the attachment targets of the mandible vertices become their
     scaled positions (moved by the jaw per frame), so replaying the same actuations makes the face follow the

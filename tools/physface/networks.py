@@ -59,6 +59,11 @@ class NetworkConfig:
     basis' mixing weights ``c = b + MLP_c(z)`` in place of the blendweights b (each expression's nonlinear,
     style-dependent response and the expressions' interplay, in the span of the basis); N_A adds what lies
     outside it. Without a basis it is unused."""
+    basis_components: int = 0
+    """With basis_mixing: J more rows of the actuation basis, the J principal components of what the identity's
+    static expressions miss in its training frames' inverted actuations (train_actuation.fit_steps > 0), weighed by
+    J more outputs of MLP_c that start at 0 (``c = [b, 0] + MLP_c(z)``): the actuations the identity's own
+    performances show, in a basis of its own. 0: the static expressions' basis alone."""
     expression_heads: bool = False
     """N_A outputs K + 1 actuation fields (6 numbers each) mixed by the blendweights, ``a = a_0 + sum_k b_k a_k``,
     all from the one modulated network (style and expression still reach every field through m): the field is
@@ -214,7 +219,8 @@ class ConstraintGenerator(nn.Module):
         self.modulation = _mlp([2 * c, 2 * c, cfg.depth * cfg.width], lip)
         self.actuation = ActuationNetwork(cfg)
         self.jaw = _mlp([2 * c, c, 6], lip)
-        self.mixing = _mlp([2 * c, 2 * c, cfg.n_expressions], lip) if cfg.basis_mixing else None
+        n_mix = cfg.n_expressions + cfg.basis_components
+        self.mixing = _mlp([2 * c, 2 * c, n_mix], lip) if cfg.basis_mixing else None
         with torch.no_grad():
             if self.mixing is not None:  # start at c = b
                 self.mixing[-1].weight.mul_(1e-2)
@@ -227,8 +233,13 @@ class ConstraintGenerator(nn.Module):
         return torch.cat([self.expression(b), self.style(style)], dim=-1)
 
     def mixing_weights(self, z: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-        """The actuation basis' mixing weights (T,K): ``b + MLP_c(z)`` with basis_mixing, else b."""
-        return b if self.mixing is None else b + self.mixing(z)
+        """The actuation basis' mixing weights (T,K+J): ``[b, 0] + MLP_c(z)`` with basis_mixing (J =
+        basis_components), else b."""
+        if self.mixing is None:
+            return b
+        if self.cfg.basis_components:
+            b = F_.pad(b, (0, self.cfg.basis_components))
+        return b + self.mixing(z)
 
     def modulation_code(self, z: torch.Tensor) -> torch.Tensor:
         m = self.modulation(z)

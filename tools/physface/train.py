@@ -292,6 +292,13 @@ class _Prepared:
             else:  # displacement variant: the expressions' face displacements (K,V,3)
                 self.basis = torch.as_tensor(data.expressions[0], dtype=torch.float32, device=device) - \
                     self.neutral.to(torch.float32)[None]  # fmt: skip
+        J = int((cfg.network or {}).get("basis_components", 0))
+        if J and self.basis is not None and self.sim is not None:
+            if self.fit_target is not None:
+                extra = frame_components(self.basis, self.fit_target, J, data.name)
+            else:  # evaluation, inference, fine-tuning: the model's stored rows replace these (use_stored_components)
+                extra = torch.zeros((J, *self.basis.shape[1:]), dtype=self.basis.dtype, device=device)
+            self.basis = torch.cat([self.basis, extra])
         self.contact = self.contact_cache = None
         if cfg.contact is not None and self.sim is not None:
             from .contact import ContactSolver
@@ -357,47 +364,44 @@ def expression_basis(data: IdentityData, bones, R: torch.Tensor | None, cfg: Tra
     return basis
 
 
-class Trainer:
-    """Trains one ConstraintGenerator on several identities; state is checkpointable and resumable."""
+def frame_components(basis: torch.Tensor, targets: torch.Tensor, J: int, name: str = "") -> torch.Tensor:
+    """(J,n,6) float32: the J principal components (uncentred; in the Frobenius norm of the 3x3 actuations) of the
+    training frames' inverted actuations ``targets`` (T,n,6) less their least-squares fit by the expressions'
+    ``basis`` (K,n,6), each scaled to its RMS over the frames (a typical frame's coefficient is 1)."""
+    T = len(targets)
+    if J > T:
+        raise InputError(None, f"identity {name}: basis_components = {J} needs at least as many training frames, "
+                               f"it has {T}")  # fmt: skip
+    w = torch.tensor(SYM6_WEIGHTS, dtype=torch.float32, device=targets.device).sqrt()
+    X = (targets * w).reshape(T, -1)  # (T, n*6)
+    B = (basis.to(targets) * w).reshape(len(basis), -1)  # (K, n*6)
+    G = (B @ B.T).double()
+    G = G + 1e-9 * G.diagonal().mean() * torch.eye(len(G), dtype=G.dtype, device=G.device)
+    C = (B @ X.T).double()  # (K,T)
+    proj = torch.linalg.solve(G, C)  # (K,T): each frame's least-squares weights of the basis
+    gram = (X @ X.T).double() - C.T @ proj  # (T,T) of the residuals
+    lam, V = torch.linalg.eigh(0.5 * (gram + gram.T))
+    order = torch.argsort(lam, descending=True)[:J]
+    V = V[:, order]  # (T,J)
+    P = (X.T @ V.to(X)) - B.T @ (proj @ V).to(X)  # (n*6, J): the residuals' components, |P_j| = sqrt(lambda_j)
+    P = (P.T / T**0.5).reshape(J, -1, 6) / w
+    total = float(gram.trace())
+    log.info("identity %s: %d components of what its expressions miss in %d training frames (%.1f%% of that, "
+             "which is %.1f%% of the actuations)", name, J, T, 100 * float(lam[order].sum()) / max(total, 1e-30),
+             100 * total / max(float((X.double() ** 2).sum()), 1e-30))  # fmt: skip
+    return P.to(torch.float32)
 
-    def __init__(self, identities: list[IdentityData], cfg: TrainConfig, device="cpu"):
-        sw = cfg.switches
-        if sw["single"] and len(identities) != 1:
-            raise InputError(None, f"variant {cfg.variant} trains on one identity, got {len(identities)}")
-        K = identities[0].weights.shape[1]
-        for d in identities:
-            if d.weights.shape[1] != K:
-                raise InputError(None, f"identity {d.name}: {d.weights.shape[1]} blendweights, expected {K}")
-        self.cfg, self.device = cfg, torch.device(device)
-        net = NetworkConfig.from_dict({**cfg.network, "n_expressions": K, "lipschitz": sw["lipschitz"],
-                                       "siren_everywhere": sw["siren"]})  # fmt: skip
-        self.net_config = net
-        torch.manual_seed(cfg.seed)
-        self.model = ConstraintGenerator(net, len(identities)).to(device=self.device, dtype=torch.float32)
-        self.optimizer = self._optimizer()
-        self.rng = torch.Generator().manual_seed(cfg.seed)
-        self.ids = [_Prepared(d, cfg, self.device) for d in identities]
-        if net.grid_resolution:
-            self.model.actuation.set_grid_box(torch.cat([p.X for p in self.ids]))
-        self.stored_bases = None  # name -> (X, basis) of the training styles, read with a model (for_inference)
-        self.step = 0
-        self.history: list[dict] = []
-        self._reset_progress()
 
-    def _reset_progress(self) -> None:
-        self.best: dict | None = None  # {"step", "val", "model": state_dict} of the best validation so far
-        self.stale = 0  # validations in a row without a new best
-        self.stopped: str | None = None  # why training ended before total_steps (early stop), or None
-        self.init_digest: str | None = None  # digest of the model a fine-tuning starts from
+class ModelDriver:
+    """A ConstraintGenerator over prepared identities: what training, evaluation and inference share (the
+    physical constraints of blendweights and a style, the simulated faces, the training styles and their bases).
+    Subclasses set cfg, device, net_config, model, rng, ids (list of _Prepared), stored_bases and style_names."""
 
-    def _optimizer(self) -> torch.optim.Adam:
-        """Adam over the generator; the Lipschitz bounds c_i in their own group (``lr_lipschitz_scale``)."""
-        bounds = [p for n, p in self.model.named_parameters() if n.endswith(".c")]
-        rest = [p for n, p in self.model.named_parameters() if not n.endswith(".c")]
-        groups = [{"params": rest, "lr_scale": 1.0}]
-        if bounds:
-            groups.append({"params": bounds, "lr_scale": self.cfg.lr_lipschitz_scale})
-        return torch.optim.Adam(groups, lr=self.cfg.lr)
+    cfg: TrainConfig
+    model: ConstraintGenerator
+    ids: list
+    stored_bases: dict | None = None  # name -> (X, basis, jaw basis) of the training styles, read with a model
+    style_names: list[str]
 
     # ------------------------------------------------------------------ one identity's frames
     def constraints(self, k: int, weights: torch.Tensor, style: torch.Tensor | None = None,
@@ -478,6 +482,124 @@ class Trainer:
     def embed_face(self, k: int, x: torch.Tensor) -> torch.Tensor:
         """Embedded face vertices (T,V,3) of lattice nodes x (T,N,3)."""
         return torch.stack([torch.sparse.mm(self.ids[k].W_face, xt) for xt in x])
+
+    def basis_rows(self) -> int:
+        """Rows of an actuation basis: K expressions plus the network's basis_components."""
+        return self.net_config.n_expressions + self.net_config.basis_components
+
+    def use_stored_components(self, bases_path) -> None:
+        """With basis_components: every identity's component rows from the model's stored bases (they come from its
+        training frames, which evaluation, inference and fine-tuning do not have): its own where the model was
+        trained on it, resampled in canonical space if its lattice changed since; zeros, with a warning, for an
+        identity the model was not trained on (drive it in a training style: styled_basis brings that style's)."""
+        from pathlib import Path
+
+        K, J = self.net_config.n_expressions, self.net_config.basis_components
+        if not J or all(p.basis is None or p.sim is None for p in self.ids):
+            return
+        stored = self.stored_bases
+        if stored is None:
+            if not Path(bases_path).is_file():
+                raise InputError(bases_path, f"is missing: a model with basis_components = {J} needs the bases "
+                                             "stored with it (bases.npz beside model.pt)")  # fmt: skip
+            stored = load_bases(bases_path, self.style_names, K, K + J)
+        for p in self.ids:
+            if p.basis is None or p.sim is None:
+                continue
+            if p.data.name not in stored:
+                log.warning("identity %s is not one the model was trained on: its basis has no components of its "
+                            "own (zero); drive it in a training identity's style", p.data.name)  # fmt: skip
+                continue
+            X, B, _ = stored[p.data.name]
+            X, B = X.to(p.X), B[K:].to(p.basis)
+            same = X.shape == p.X.shape and bool(torch.allclose(X, p.X, atol=1e-3))
+            p.basis[K:] = B if same else resample_basis(X, B, p.X).to(p.basis)
+
+    def style_bases(self) -> dict:
+        """name -> (canonical query points (n,3), actuation basis (K,n,6), jaw basis (K,6)) of every training style
+        with a basis: the training identities' own, or those stored with the model (Inference)."""
+        if self.stored_bases is not None:
+            return self.stored_bases
+        return {p.data.name: (p.X, p.basis, p.jaw_basis) for p in self.ids if p.basis is not None}
+
+    def styled_basis(self, k: int, blend: dict[str, float]) -> tuple:
+        """Identity k's (actuation basis (K,n,6), jaw basis (K,6)) in a (blended) training style, e.g.
+        {"id1": 1.0}: ``sum_s w_s B_s``, each style's actuation basis resampled at k's canonical query points
+        (inverse-distance weights of the 8 nearest of its own), its own where the style is k's own. (None, None)
+        for a model without expression_basis."""
+        p = self.ids[k]
+        if p.basis is None:
+            return None, None
+        bases = self.style_bases()
+        missing = sorted(n for n in blend if n != p.data.name and n not in bases)
+        if missing:
+            raise InputError(None, f"no actuation basis of style(s) {missing} (the model's: {sorted(bases)})")
+        out, jaw = torch.zeros_like(p.basis), torch.zeros_like(p.jaw_basis)
+        for name, w in blend.items():
+            if name == p.data.name:
+                out += w * p.basis
+                jaw += w * p.jaw_basis
+            else:
+                X, B, J = bases[name]
+                out += w * resample_basis(X, B, p.X).to(out)
+                jaw += w * J.to(jaw)
+        return out, jaw
+
+    def style_code(self, blend: dict[str, float]) -> torch.Tensor:
+        """A style code (style_dim,) as a blend of training identities' codes, e.g. {"id0": 0.3, "id1": 0.7}."""
+        names = self.style_names
+        unknown = sorted(set(blend) - set(names))
+        if unknown:
+            raise InputError(None, f"unknown style(s) {unknown}; the model knows {names}")
+        total = sum(blend.values())
+        if abs(total - 1.0) > 1e-6:
+            raise ValueError(f"style blend weights must sum to 1, they sum to {total:g}")
+        codes = self.model.style_codes
+        return sum(w * codes[names.index(n)] for n, w in blend.items())
+
+
+class Trainer(ModelDriver):
+    """Trains one ConstraintGenerator on several identities; state is checkpointable and resumable."""
+
+    def __init__(self, identities: list[IdentityData], cfg: TrainConfig, device="cpu"):
+        sw = cfg.switches
+        if sw["single"] and len(identities) != 1:
+            raise InputError(None, f"variant {cfg.variant} trains on one identity, got {len(identities)}")
+        K = identities[0].weights.shape[1]
+        for d in identities:
+            if d.weights.shape[1] != K:
+                raise InputError(None, f"identity {d.name}: {d.weights.shape[1]} blendweights, expected {K}")
+        self.cfg, self.device = cfg, torch.device(device)
+        net = NetworkConfig.from_dict({**cfg.network, "n_expressions": K, "lipschitz": sw["lipschitz"],
+                                       "siren_everywhere": sw["siren"]})  # fmt: skip
+        self.net_config = net
+        torch.manual_seed(cfg.seed)
+        self.model = ConstraintGenerator(net, len(identities)).to(device=self.device, dtype=torch.float32)
+        self.optimizer = self._optimizer()
+        self.rng = torch.Generator().manual_seed(cfg.seed)
+        self.ids = [_Prepared(d, cfg, self.device) for d in identities]
+        if net.grid_resolution:
+            self.model.actuation.set_grid_box(torch.cat([p.X for p in self.ids]))
+        self.stored_bases = None
+        self.style_names = [d.name for d in identities]
+        self.step = 0
+        self.history: list[dict] = []
+        self._reset_progress()
+
+    def _reset_progress(self) -> None:
+        self.best: dict | None = None  # {"step", "val", "model": state_dict} of the best validation so far
+        self.stale = 0  # validations in a row without a new best
+        self.stopped: str | None = None  # why training ended before total_steps (early stop), or None
+        self.init_digest: str | None = None  # digest of the model a fine-tuning starts from
+
+    def _optimizer(self) -> torch.optim.Adam:
+        """Adam over the generator; the Lipschitz bounds c_i in their own group (``lr_lipschitz_scale``)."""
+        bounds = [p for n, p in self.model.named_parameters() if n.endswith(".c")]
+        rest = [p for n, p in self.model.named_parameters() if not n.endswith(".c")]
+        groups = [{"params": rest, "lr_scale": 1.0}]
+        if bounds:
+            groups.append({"params": bounds, "lr_scale": self.cfg.lr_lipschitz_scale})
+        return torch.optim.Adam(groups, lr=self.cfg.lr)
 
     def losses(self, k: int, frames: torch.Tensor, stats: LayerStats | None = None) -> dict:
         p, cfg = self.ids[k], self.cfg
@@ -679,84 +801,6 @@ class Trainer:
         self.history.append(record)
         return record
 
-    @classmethod
-    def for_inference(cls, model_path, meta_path, target: IdentityData, device="cpu", bases_path=None) -> Trainer:
-        """A trained model driving ``target`` (any identity with a lattice and mapping). Style codes by the
-        training identities' names: ``trainer.style_names``; pass explicit ``style`` codes to predict().
-
-        A model trained with expression_basis needs the target's expressions (its own basis) and, for the other
-        training styles' bases (styled_basis), ``bases_path`` (default: bases.npz beside the model, when there)."""
-        from pathlib import Path
-
-        from .io import InputError
-
-        meta = load_model_meta(meta_path)
-        cfg = _model_config(meta, meta_path).for_evaluation()
-        self = cls.__new__(cls)
-        self.cfg, self.device = cfg, torch.device(device)
-        self.net_config = NetworkConfig.from_dict(meta["network"])
-        self.model = ConstraintGenerator(self.net_config, len(meta["identities"])).to(
-            device=self.device, dtype=torch.float32
-        )
-        try:
-            self.model.load_state_dict(torch.load(model_path, map_location=self.device, weights_only=True))
-        except Exception as exc:
-            raise InputError(model_path, f"cannot be loaded as the model of {meta_path} ({exc})") from exc
-        self.model.eval()
-        self.style_names = list(meta["identities"])
-        self.rng = torch.Generator().manual_seed(cfg.seed)
-        self.ids = [_Prepared(target, cfg, self.device)]
-        self.stored_bases = None
-        if self.ids[0].basis is not None:
-            bases_path = Path(model_path).with_name("bases.npz") if bases_path is None else Path(bases_path)
-            if bases_path.is_file():
-                self.stored_bases = load_bases(bases_path, self.style_names, self.net_config.n_expressions)
-        self.step, self.history, self.optimizer = 0, [], None
-        self._reset_progress()
-        return self
-
-    def style_bases(self) -> dict:
-        """name -> (canonical query points (n,3), actuation basis (K,n,6), jaw basis (K,6)) of every training style
-        with a basis: the training identities' own, or those stored with the model (for_inference)."""
-        if self.stored_bases is not None:
-            return self.stored_bases
-        return {p.data.name: (p.X, p.basis, p.jaw_basis) for p in self.ids if p.basis is not None}
-
-    def styled_basis(self, k: int, blend: dict[str, float]) -> tuple:
-        """Identity k's (actuation basis (K,n,6), jaw basis (K,6)) in a (blended) training style, e.g.
-        {"id1": 1.0}: ``sum_s w_s B_s``, each style's actuation basis resampled at k's canonical query points
-        (inverse-distance weights of the 8 nearest of its own), its own where the style is k's own. (None, None)
-        for a model without expression_basis."""
-        p = self.ids[k]
-        if p.basis is None:
-            return None, None
-        bases = self.style_bases()
-        missing = sorted(n for n in blend if n != p.data.name and n not in bases)
-        if missing:
-            raise InputError(None, f"no actuation basis of style(s) {missing} (the model's: {sorted(bases)})")
-        out, jaw = torch.zeros_like(p.basis), torch.zeros_like(p.jaw_basis)
-        for name, w in blend.items():
-            if name == p.data.name:
-                out += w * p.basis
-                jaw += w * p.jaw_basis
-            else:
-                X, B, J = bases[name]
-                out += w * resample_basis(X, B, p.X).to(out)
-                jaw += w * J.to(jaw)
-        return out, jaw
-
-    def style_code(self, blend: dict[str, float]) -> torch.Tensor:
-        """A style code (style_dim,) as a blend of training identities' codes, e.g. {"id0": 0.3, "id1": 0.7}."""
-        names = getattr(self, "style_names", [p.data.name for p in self.ids])
-        unknown = sorted(set(blend) - set(names))
-        if unknown:
-            raise InputError(None, f"unknown style(s) {unknown}; the model knows {names}")
-        total = sum(blend.values())
-        if abs(total - 1.0) > 1e-6:
-            raise ValueError(f"style blend weights must sum to 1, they sum to {total:g}")
-        codes = self.model.style_codes
-        return sum(w * codes[names.index(n)] for n, w in blend.items())
-
     # ------------------------------------------------------------------ checkpoints
     def fingerprint(self) -> str:
         """The settings, the identities and the content of every input as JSON: a checkpoint resumes only the run
@@ -841,6 +885,42 @@ class Trainer:
                 "val_frames": {p.data.name: len(p.val_idx) for p in self.ids}}  # fmt: skip
 
 
+class Inference(ModelDriver):
+    """A trained model (model.pt and its model.json) driving ``target``, any identity with a lattice and mapping,
+    as identity 0 (``ids[0]``). Style codes by the training identities' names (``style_names``, style_code); pass
+    explicit ``style`` codes to predict().
+
+    A model trained with expression_basis needs the target's expressions (its own basis) and, for the other
+    training styles' bases (styled_basis) and the network's basis_components, ``bases_path`` (default: bases.npz
+    beside the model, when there)."""
+
+    def __init__(self, model_path, meta_path, target: IdentityData, device="cpu", bases_path=None):
+        from pathlib import Path
+
+        meta = load_model_meta(meta_path)
+        self.cfg = cfg = _model_config(meta, meta_path).for_evaluation()
+        self.device = torch.device(device)
+        self.net_config = NetworkConfig.from_dict(meta["network"])
+        self.model = ConstraintGenerator(self.net_config, len(meta["identities"])).to(
+            device=self.device, dtype=torch.float32
+        )
+        try:
+            self.model.load_state_dict(torch.load(model_path, map_location=self.device, weights_only=True))
+        except Exception as exc:
+            raise InputError(model_path, f"cannot be loaded as the model of {meta_path} ({exc})") from exc
+        self.model.eval()
+        self.style_names = list(meta["identities"])
+        self.rng = torch.Generator().manual_seed(cfg.seed)
+        self.ids = [_Prepared(target, cfg, self.device)]
+        self.stored_bases = None
+        if self.ids[0].basis is not None:
+            bases_path = Path(model_path).with_name("bases.npz") if bases_path is None else Path(bases_path)
+            if bases_path.is_file():
+                self.stored_bases = load_bases(bases_path, self.style_names, self.net_config.n_expressions,
+                                               self.basis_rows())  # fmt: skip
+            self.use_stored_components(bases_path)
+
+
 def resample_basis(X: torch.Tensor, B: torch.Tensor, Y: torch.Tensor, neighbours: int = 8) -> torch.Tensor:
     """An actuation basis B (K,n,6) given at canonical points X (n,3), at the points Y (m,3): inverse-distance
     weights of the ``neighbours`` nearest (a point within 1e-6 mm takes that point's value exactly)."""
@@ -871,9 +951,9 @@ def save_bases(path, bases: dict) -> None:
     save_npz(path, arrays)
 
 
-def load_bases(path, names: list[str], n_expressions: int) -> dict:
-    """The file of :func:`save_bases`, checked: name -> (X (n,3), basis (K,n,c), jaw basis (K,6)) float32
-    tensors."""
+def load_bases(path, names: list[str], n_expressions: int, n_rows: int | None = None) -> dict:
+    """The file of :func:`save_bases`, checked: name -> (X (n,3), basis (R,n,c), jaw basis (K,6)) float32
+    tensors; R = ``n_rows`` (default K, the expressions; more with the network's basis_components)."""
     from .io import InputError, load_npz
 
     d = load_npz(path, required=("names",))
@@ -882,11 +962,12 @@ def load_bases(path, names: list[str], n_expressions: int) -> dict:
         raise InputError(path, f"holds the bases of {have}, the model was trained on {names}")
     out = {}
     K = n_expressions
+    rows = K if n_rows is None else n_rows
     for n in have:
         X, B, J = d.get(f"X_{n}"), d.get(f"basis_{n}"), d.get(f"jaw_{n}")
         if X is None or B is None or J is None or X.ndim != 2 or X.shape[1] != 3 or B.ndim != 3 \
-                or B.shape[:2] != (K, len(X)) or J.shape != (K, 6):  # fmt: skip
-            raise InputError(path, f"style {n}: X_{n} (n,3), basis_{n} ({K},n,c) and jaw_{n} ({K},6) expected")
+                or B.shape[:2] != (rows, len(X)) or J.shape != (K, 6):  # fmt: skip
+            raise InputError(path, f"style {n}: X_{n} (n,3), basis_{n} ({rows},n,c) and jaw_{n} ({K},6) expected")
         out[n] = tuple(torch.as_tensor(a, dtype=torch.float32) for a in (X, B, J))
     return out
 
@@ -1029,6 +1110,7 @@ def run_training(data: list[IdentityData], cfg: TrainConfig, device, out_model, 
             raise InputError(init_model, f"cannot start this training ({exc})") from exc
         trainer.init_digest = hashlib.blake2b(Path(init_model).read_bytes(), digest_size=16).hexdigest()
         log.info("starting from %s (trained %s steps)", init_model, meta.get("step"))
+        trainer.use_stored_components(Path(init_model).with_name("bases.npz"))
     ckpt = Path(checkpoint)
     partial = Path(out_log).with_suffix(".partial.json")
     if resume and ckpt.is_file():

@@ -89,6 +89,7 @@ rule finetune_contact:
         unpack(train_inputs),
         init_model=rules.train_actuation.output.model,
         init_meta=rules.train_actuation.output.meta,
+        init_bases=rules.train_actuation.output.bases,  # read beside init_model (basis_components)
     output:
         model="results/all/finetune_contact/{model}/model.pt",
         meta="results/all/finetune_contact/{model}/model.json",

@@ -790,6 +790,7 @@ properties:
           grid_resolution: {description: "Cells per axis of a learned feature grid over the canonical box, sampled trilinearly and added to N_A's first hidden layer (0 - none, the paper's network).", type: integer, minimum: 0, default: 0}
           grid_features: {description: "Features per grid cell.", type: integer, minimum: 1, default: 8}
           basis_mixing: {description: "With expression_basis - an MLP of the activation code gives the basis' mixing weights c = b + MLP_c(z) in place of the blendweights b.", type: boolean, default: false}
+          basis_components: {description: "With basis_mixing - J more basis rows, the principal components of what the static expressions miss in the identity's training frames' inverted actuations (needs fit_steps > 0), weighed by J more MLP_c outputs that start at 0 (0 - the expressions' basis alone).", type: integer, minimum: 0, default: 0}
           expression_heads: {description: "N_A outputs K + 1 actuation fields mixed by the blendweights, a = a_0 + sum_k b_k a_k, all from the one modulated network (false - one field, the paper's network).", type: boolean, default: false}
       simulate:
         description: Simulator settings while training (SimConfig fields, as the simulate section).

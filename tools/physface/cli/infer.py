@@ -92,7 +92,7 @@ def command(model, model_meta, model_bases, identity, hexmesh, embedding, meta, 
     from ..infer import InferConfig, animate, load_target, load_weights, parse_style, region_mask
     from ..io import InputError, load_npz, load_surface
     from ..sim import ConvergenceError
-    from ..train import Trainer, load_model_meta
+    from ..train import Inference, load_model_meta
 
     torch.set_num_threads(threads)
     try:
@@ -133,7 +133,7 @@ def command(model, model_meta, model_bases, identity, hexmesh, embedding, meta, 
     run = {"identity": identity, "style": blend, "weights": str(weights), "weights_key": weights_key,
            "frames": len(w), "ipc": bool(ipc), "friction": friction, "paralysis": paralysis,
            "osteotomy_scale": osteotomy_scale, "jaw_close_deg": jaw_close_deg}  # fmt: skip
-    inf = Trainer.for_inference(model, model_meta, target, device=device, bases_path=model_bases)
+    inf = Inference(model, model_meta, target, device=device, bases_path=model_bases)
     if osteotomy_scale is not None:
         from ..infer import apply_osteotomy
 
