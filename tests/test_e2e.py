@@ -241,25 +241,82 @@ def _help_example(command: str) -> str:
     return "\n".join(block).strip() + "\n"
 
 
+CAPTURE = [f"capture/{k}.npz" for k in ("face", "skull", "mandible", "template", "meta", "expressions", "train",
+                                          "test")] + ["capture/contact_sheet.png"]  # fmt: skip
+TRUTH = [f"truth/{k}.npz" for k in ("identity", "style", "muscles", "hexmesh", "expressions", "train", "test",
+                                    "transfer", "retarget")]  # fmt: skip
+EVALUATE = ["table1.csv", "table1.md", "errors.npz", "scatter.png", "tsne.png", "disentanglement.json",
+            "cross_identity.csv"]  # fmt: skip
+INFER = ["anim.npz", "anim_noipc.npz", "anim.exr", "anim.exr.json", "anim.usdc", "strip.png", "report.json",
+         "frames/frame_0000.obj"]  # fmt: skip
+DATA = ROOT.parent / "shared" / "data"  # the shared data sets (tests/test_livelink.py finds them there too)
+
+
+def _run_example(command: str, cwd: Path, replacements: dict[str, str], outputs: list[str]) -> None:
+    """Paste `command`'s --help example into bash in `cwd`, each key of `replacements` replaced once by its value
+    (what makes it quick): it exits 0 and writes each of `outputs` (paths under `cwd`, removed first, so that the
+    example has to make them) as a non-empty file."""
+    script = _help_example(command)
+    assert "..." not in script, script
+    for old, new in replacements.items():
+        assert old in script, (command, old)
+        script = script.replace(old, new, 1)
+    assert outputs, command
+    for out in outputs:
+        (cwd / out).unlink(missing_ok=True)
+    env = {**os.environ, "PATH": os.path.dirname(sys.executable) + os.pathsep + os.environ.get("PATH", ""),
+           "OMP_NUM_THREADS": "1"}  # fmt: skip
+    proc = subprocess.run(["bash", "-euo", "pipefail", "-c", script], cwd=cwd, capture_output=True, text=True,
+                          env=env, timeout=900)  # fmt: skip
+    assert proc.returncode == 0, f"{script}\n{proc.stderr[-3000:]}"
+    missing = [out for out in outputs if not (cwd / out).is_file() or (cwd / out).stat().st_size == 0]
+    assert not missing, f"{command}: the example left {missing} missing or empty\n{script}\n{proc.stderr[-3000:]}"
+
+
 # the examples that run on the tiny DAG's files as they are (in a copy of its results), with what makes them quick
 EXAMPLES = {
     "fit-lattice": {}, "project-blendshapes": {}, "evaluate-model": {}, "evaluate": {}, "evaluate-report": {},
     "render-video": {}, "infer-summary": {}, "infer": {"--out-dir": "--frames 3 --out-dir"},
-    "train-actuation": {'"fit_steps": 1000': '"fit_steps": 4, "steps": 2'},
+    "train-actuation": {"for i in id0 id1 id2": "for i in id0",
+                        '"fit_steps": 1000': '"fit_steps": 2, "steps": 1, "fit_frames": 2, "fit_points": 256, '
+                                             '"val_frames": 1, "identities_per_step": 1'},
+    "synth": {'{"seed": 0}': '{"seed": 0, "n_train_frames": 4, "n_test_frames": 2, "sequence_frames": 2, '
+                             '"pair_frames": 2, "face_vertices": 1200, "bone_vertices": 400, "sim_spacing_mm": 12.0, '
+                             '"contact_sheet": false}'},
+    "voxelize": {}, "simulate": {},
+    "pretrain-mapping": {
+        "--out-model": """--config '{"steps": 50, "n_samples": 256, "eval_samples": 1000}' --out-model"""},
+    "import-livelink": {"--out-dir": "--frames 3 --out-dir"},
 }  # fmt: skip
+# the files each example writes (those its help and data_layout.md name)
+OUTPUTS = {
+    "fit-lattice": ["results/id0/fit_lattice/lattice_fit.npz", "results/id0/fit_lattice/report.json"],
+    "project-blendshapes": ["results/id0/project_blendshapes/weights.npz"],
+    "evaluate-model": [f"results/all/evaluate/models/CSWL/evaluation.{x}" for x in ("npz", "json")],
+    "evaluate": [f"results/all/evaluate/main/{f}" for f in EVALUATE],
+    "evaluate-report": [f"results/all/evaluate/main/{f}" for f in EVALUATE],
+    "render-video": [f"results/id0/infer/reconstruct/video.mp4{x}" for x in ("", ".json")],
+    "infer-summary": ["results/all/infer/summary.json", "results/all/infer/summary.md"],
+    "infer": [f"results/id0/infer/transfer_id1/{f}" for f in INFER],
+    "train-actuation": [f"results/all/train_actuation/CSWL/{f}" for f in ("model.pt", "model.json", "train_log.json")],
+    "synth": [f"results/id0/{f}" for f in CAPTURE + TRUTH],
+    "voxelize": [f"results/id0/voxelize/{f}" for f in ("hexmesh.npz", "embedding.npz", "lattice.vtu")],
+    "simulate": ["A.npz", "jaw.npz", "sim.npz"],
+    "pretrain-mapping": [f"results/id0/pretrain_mapping/{f}" for f in ("mapping.pt", "mapping.json",
+                                                                         "mapping_report.json")],
+    "import-livelink": ["results/id0/livelink/happy.npz", *(f"results/id0/infer/happy/{f}" for f in INFER)],
+}  # fmt: skip
+# the shared data an example reads, under the name it gives them
+SHARED = {"import-livelink": {"Happy.csv.gz": "neurosync_livelink_arkit/Happy_Happy.csv.gz"}}
 
 
 @pytest.mark.parametrize("command", sorted(EXAMPLES))
 def test_the_help_examples_run(run, tmp_path, command):
-    """Each command's --help example, pasted into a shell in a copy of the tiny DAG's folder, exits 0."""
+    """Each command's --help example, pasted into a shell in a copy of the tiny DAG's folder, exits 0 and writes
+    the files it names."""
+    for name, source in SHARED.get(command, {}).items():
+        if not (DATA / source).is_file():
+            pytest.skip(f"the example reads {source}, a shared data set absent under {DATA}")
+        os.symlink(DATA / source, tmp_path / name)
     shutil.copytree(run / "results", tmp_path / "results")
-    script = _help_example(command)
-    assert "..." not in script, script
-    for old, new in EXAMPLES[command].items():
-        assert old in script, (command, old)
-        script = script.replace(old, new, 1)
-    env = {**os.environ, "PATH": os.path.dirname(sys.executable) + os.pathsep + os.environ.get("PATH", ""),
-           "OMP_NUM_THREADS": "1"}  # fmt: skip
-    proc = subprocess.run(["bash", "-euo", "pipefail", "-c", script], cwd=tmp_path, capture_output=True, text=True,
-                          env=env, timeout=900)  # fmt: skip
-    assert proc.returncode == 0, f"{script}\n{proc.stderr[-3000:]}"
+    _run_example(command, tmp_path, EXAMPLES[command], OUTPUTS[command])

@@ -58,6 +58,10 @@ def command(hexmesh, embedding, actuation, jaw, fixed, ipc_lips, contact_json, o
     Example:
 
     \b
+        # A = I (the rest shape) at every Gauss point, the mandible as tracked in id0's test frames
+        python -c "import numpy as np; jaw = np.load('results/id0/capture/test.npz')['mandible']; \\
+            H = len(np.load('results/id0/voxelize/hexmesh.npz')['hexes']); \\
+            np.savez('A.npz', A=np.tile(np.eye(3), (len(jaw), H, 8, 1, 1))); np.savez('jaw.npz', transforms=jaw)"
         physface simulate --hexmesh results/id0/voxelize/hexmesh.npz \\
             --embedding results/id0/voxelize/embedding.npz --actuation A.npz --jaw jaw.npz --out sim.npz
     """

@@ -57,7 +57,8 @@ def command(
     Example:
 
     \b
-        physface voxelize --face face.obj --skull skull.obj --mandible jaw.obj --spacing-mm 3 \\
+        physface voxelize --face results/id0/capture/face.npz --skull results/id0/capture/skull.npz \\
+            --mandible results/id0/capture/mandible.npz --spacing-mm 3 \\
             --out-hexmesh results/id0/voxelize/hexmesh.npz --out-embedding results/id0/voxelize/embedding.npz \\
             --out-vtu results/id0/voxelize/lattice.vtu
     """
