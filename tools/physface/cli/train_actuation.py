@@ -94,7 +94,7 @@ def command(identities, hexmesh, embedding, capture, meta, weights, mapping, map
         m=results/all/train_actuation/CSWL
         physface train-actuation "${args[@]}" --config '{"fit_steps": 1000, "expression_basis": true}' \\
             --out-model $m/model.pt --out-meta $m/model.json --out-log $m/train_log.json \\
-            --checkpoint $m/checkpoint.pt
+            --out-curve $m/train_curve.png --out-bases $m/bases.npz --checkpoint $m/checkpoint.pt
     """
     import torch
 
