@@ -42,6 +42,28 @@ def identity(run: Path, name: str):
                          expressions=r / "capture/expressions.npz")  # fmt: skip
 
 
+CONFIG = TrainConfig.from_dict({"expression_basis": True, "simulate": {"rtol": 1e-5}})
+WEIGHTS = torch.tensor(SYM6_WEIGHTS, dtype=torch.float64).sqrt()  # 6-vectors to the Frobenius norm of 3x3
+
+
+def prepared(run: Path, name: str):
+    """(identity data, a one-identity Trainer with its basis, its validation frames: 10 evenly strided, as the
+    training validates)."""
+    d = identity(run, name)
+    tr = Trainer([d], replace(CONFIG, fit_steps=0))
+    p = tr.ids[0]
+    return d, tr, p.val_idx[np.unique(np.linspace(0, len(p.val_idx) - 1, 10).round().astype(int))]
+
+
+def each_identity(run: Path, names: list[str]):
+    """Per name (1 torch thread): (name, start time, data, trainer, its prepared identity, validation frames)."""
+    torch.set_num_threads(1)
+    for name in names:
+        t0 = time.perf_counter()
+        d, tr, sel = prepared(run, name)
+        yield name, t0, d, tr, tr.ids[0], sel
+
+
 def face_error(tr: Trainer, sel: np.ndarray, c: torch.Tensor) -> float:
     """Mean per-vertex error [mm] of identity 0's frames ``sel`` simulated with its basis mixed by c (T,K) and the
     tracked mandible."""
@@ -55,16 +77,9 @@ def face_error(tr: Trainer, sel: np.ndarray, c: torch.Tensor) -> float:
 
 
 def main(run: Path, names: list[str]) -> None:
-    torch.set_num_threads(1)
-    cfg = TrainConfig.from_dict({"expression_basis": True, "simulate": {"rtol": 1e-5}})
-    wts = torch.tensor(SYM6_WEIGHTS, dtype=torch.float64).sqrt()
+    cfg, wts = CONFIG, WEIGHTS
     rows = []
-    for name in names:
-        t0 = time.perf_counter()
-        d = identity(run, name)
-        tr = Trainer([d], replace(cfg, fit_steps=0))
-        p = tr.ids[0]
-        sel = p.val_idx[np.unique(np.linspace(0, len(p.val_idx) - 1, 10).round().astype(int))]
+    for name, t0, d, tr, p, sel in each_identity(run, names):
         fr = torch.as_tensor(sel)
         B = p.basis.double()
         target, _ = actuation_targets(d.hexmesh, d.lattice_fit[sel], p.R, cfg)

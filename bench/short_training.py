@@ -44,6 +44,8 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=None, help="end-to-end steps (default: the config's)")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--out", type=Path, default=None, help="write the history (JSON) here")
+    ap.add_argument("--no-field", action="store_true",
+                    help="N_A's output held at 0 (the basis mixed by MLP_c alone; needs expression_basis)")  # fmt: skip
     a = ap.parse_args()
     torch.set_num_threads(a.threads)
     base = yaml.safe_load((ROOT / "config.yaml").read_text())["train_actuation"]
@@ -53,6 +55,11 @@ def main() -> None:
     cfg = TrainConfig.from_dict(over)
     names = a.identities.split(",")
     tr = Trainer(load_run(a.run, names, cfg.fit_steps > 0 and cfg.switches["physics"], cfg.expression_basis), cfg)
+    if a.no_field:
+        with torch.no_grad():
+            for q in (tr.model.actuation.out.weight, tr.model.actuation.out.bias):
+                q.zero_()
+                q.requires_grad_(False)
     t0 = time.perf_counter()
 
     while tr.step < tr.total_steps and tr.stopped is None:
