@@ -449,8 +449,8 @@ def test_frame_components_are_what_the_basis_misses():
     hidden = torch.randn(2, n, 6, generator=g)
     b, q = torch.rand(T, 3, generator=g), torch.randn(T, 2, generator=g)
     targets = torch.einsum("tk,kni->tni", b, basis) + torch.einsum("tj,jni->tni", q, hidden)
-    P = frame_components(basis, targets, 2)
-    assert P.shape == (2, n, 6)
+    P, q_fit = frame_components(basis, targets, 2)
+    assert P.shape == (2, n, 6) and q_fit.shape == (T, 2)
     w = torch.tensor(SYM6_WEIGHTS).sqrt()
 
     def flat(a):
@@ -466,6 +466,8 @@ def test_frame_components_are_what_the_basis_misses():
     R = Xf - torch.linalg.lstsq(Bf.T, Xf.T).solution.T @ Bf
     coef = R @ Pf.T / (Pf * Pf).sum(1)
     assert torch.allclose(coef.pow(2).mean(0), torch.ones(2, dtype=coef.dtype), rtol=1e-3)
+    assert torch.allclose(q_fit.double(), coef, atol=1e-3)  # and they are the frames' coefficients it returns
+    assert torch.allclose(Xf @ Pf.T / (Pf * Pf).sum(1), coef, atol=1e-3)  # (the frames' own projections)
     # and the hidden fields' part outside the basis is in the components' span
     Hr = Hf - torch.linalg.lstsq(Bf.T, Hf.T).solution.T @ Bf
     Hres = Hr - torch.linalg.lstsq(Pf.T, Hr.T).solution.T @ Pf

@@ -109,6 +109,10 @@ class TrainConfig:
     force imbalance ``f = div(R* (A - A*))`` the predicted actuation leaves at the fitted lattice, in the energy
     norm ``f^T K^-1 f`` of the simulator's factored matrix, relative to that of A = I; every Gauss point of
     fit_frames frames: blind to the stress errors that do not move the equilibrium)."""
+    fit_coef_weight: float = 0.03
+    """With the network's basis_components: weight of the squared error of the J component weights against the
+    training frames' own coefficients (RMS 1 each), beside the regression loss (whose share of them is small: what
+    the expressions miss is a small part of the actuations, and N_A can take it)."""
     fit_frames: int = 8
     """Training frames per identity (every identity, every regression step)."""
     fit_points: int = 2048
@@ -153,8 +157,8 @@ class TrainConfig:
             raise ValueError("steps >= 0, identities_per_step >= 1 and frames_per_identity >= 1 are required")
         if min(cfg.val_sequences, cfg.val_frames - 1, cfg.val_every - 1, cfg.patience, cfg.fit_val_every) < 0:
             raise ValueError("val_sequences, patience, fit_val_every >= 0 and val_frames, val_every >= 1 are required")
-        if cfg.fit_steps < 0 or cfg.fit_frames < 1 or cfg.fit_points < 1:
-            raise ValueError("fit_steps >= 0, fit_frames >= 1 and fit_points >= 1 are required")
+        if cfg.fit_steps < 0 or cfg.fit_frames < 1 or cfg.fit_points < 1 or cfg.fit_coef_weight < 0:
+            raise ValueError("fit_steps >= 0, fit_frames >= 1, fit_points >= 1 and fit_coef_weight >= 0 are required")
         if cfg.fit_loss not in ("frobenius", "force"):
             raise ValueError(f"fit_loss must be frobenius or force, got {cfg.fit_loss!r}")
         if not 0 < cfg.fit_min_stretch < 1 < cfg.fit_max_stretch:
@@ -280,6 +284,7 @@ class _Prepared:
             self.cache[self.train_idx] = torch.as_tensor(data.lattice_fit[self.train_idx], device=device)
             log.info("identity %s: inverted actuations of %d training frames (%d Gauss points clamped)", data.name,
                      len(self.train_idx), clamped)  # fmt: skip
+        self.fit_coef = None  # (T_train,J) float32: the training frames' coefficients of the basis_components rows
         self.basis = None  # (K,n,6) float32: the actuation basis a*_k (expression_basis), in the network's frame
         self.jaw_basis = None  # (K,6) float32: the expressions' jaw transforms (axis-angle, translation; jaw frame)
         if cfg.expression_basis:
@@ -295,7 +300,7 @@ class _Prepared:
         J = int((cfg.network or {}).get("basis_components", 0))
         if J and self.basis is not None and self.sim is not None:
             if self.fit_target is not None:
-                extra = frame_components(self.basis, self.fit_target, J, data.name)
+                extra, self.fit_coef = frame_components(self.basis, self.fit_target, J, data.name)
             else:  # evaluation, inference, fine-tuning: the model's stored rows replace these (use_stored_components)
                 extra = torch.zeros((J, *self.basis.shape[1:]), dtype=self.basis.dtype, device=device)
             self.basis = torch.cat([self.basis, extra])
@@ -364,10 +369,11 @@ def expression_basis(data: IdentityData, bones, R: torch.Tensor | None, cfg: Tra
     return basis
 
 
-def frame_components(basis: torch.Tensor, targets: torch.Tensor, J: int, name: str = "") -> torch.Tensor:
-    """(J,n,6) float32: the J principal components (uncentred; in the Frobenius norm of the 3x3 actuations) of the
+def frame_components(basis: torch.Tensor, targets: torch.Tensor, J: int, name: str = "") -> tuple:
+    """The J principal components P (J,n,6) float32 (uncentred; in the Frobenius norm of the 3x3 actuations) of the
     training frames' inverted actuations ``targets`` (T,n,6) less their least-squares fit by the expressions'
-    ``basis`` (K,n,6), each scaled to its RMS over the frames (a typical frame's coefficient is 1)."""
+    ``basis`` (K,n,6), each scaled to its RMS over the frames, and the frames' coefficients on them (T,J) float32
+    (RMS 1 each; P is orthogonal to the basis, so they are the projections of the frames themselves)."""
     T = len(targets)
     if J > T:
         raise InputError(None, f"identity {name}: basis_components = {J} needs at least as many training frames, "
@@ -389,7 +395,7 @@ def frame_components(basis: torch.Tensor, targets: torch.Tensor, J: int, name: s
     log.info("identity %s: %d components of what its expressions miss in %d training frames (%.1f%% of that, "
              "which is %.1f%% of the actuations)", name, J, T, 100 * float(lam[order].sum()) / max(total, 1e-30),
              100 * total / max(float((X.double() ** 2).sum()), 1e-30))  # fmt: skip
-    return P.to(torch.float32)
+    return P.to(torch.float32), (T**0.5 * V).to(torch.float32)
 
 
 class ModelDriver:
@@ -688,7 +694,7 @@ class Trainer(ModelDriver):
         lr = self._set_lr(cfg.fit_lr, self.step, cfg.fit_steps)
         self.optimizer.zero_grad()
         wts = torch.tensor(SYM6_WEIGHTS, device=self.device)
-        total = 0.0
+        total = coef_total = 0.0
         for k, p in enumerate(self.ids):
             loc = torch.randint(0, len(p.train_idx), (min(cfg.fit_frames, len(p.train_idx)),), generator=self.rng)
             b = p.weights[torch.as_tensor(p.train_idx)[loc]]
@@ -700,9 +706,15 @@ class Trainer(ModelDriver):
                 pts = torch.randint(0, p.X.shape[0], (min(cfg.fit_points, p.X.shape[0]),), generator=self.rng)
                 a = self.field(k, m, b, pts, c)
                 value = surrogate = (((a - p.fit_target[loc][:, pts]) ** 2) * wts).sum(-1).mean()
+            if p.fit_coef is not None and cfg.fit_coef_weight > 0:
+                coef = ((c[:, -p.fit_coef.shape[1] :] - p.fit_coef[loc]) ** 2).mean()
+                surrogate = surrogate + cfg.fit_coef_weight * coef
+                coef_total += float(coef.detach()) / len(self.ids)
             (surrogate / len(self.ids)).backward()
             total += float(value.detach()) / len(self.ids)
         terms = {"fit": total}
+        if any(p.fit_coef is not None for p in self.ids):
+            terms["coef"] = coef_total
         t_jaw = self._jaw_and_lipschitz(terms)
         self.optimizer.step()
         self.step += 1
