@@ -731,6 +731,11 @@ properties:
         description: Regression loss - frobenius (squared distance to A* at fit_points random Gauss points) or force (the force imbalance the predicted actuation leaves at the fitted lattice, f = div(R* (A - A*)), in the energy norm f^T K^-1 f of the factored simulator matrix relative to that of A = I, over every Gauss point of fit_frames frames).
         enum: [frobenius, force]
         default: frobenius
+      fit_coef_weight:
+        description: With network.basis_components - weight of the squared error of the component weights against the training frames' own coefficients (RMS 1 each), beside the regression loss.
+        type: number
+        minimum: 0
+        default: 0.03
       fit_frames:
         description: Training frames per identity in each regression step (every identity, every step).
         type: integer
