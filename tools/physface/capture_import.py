@@ -101,6 +101,22 @@ def boundary_loops(F: np.ndarray) -> list[np.ndarray]:
     return [np.asarray(loop, np.int64) for loop in igl.boundary_loop_all(np.ascontiguousarray(F, np.int64))]
 
 
+def cap_holes(V: np.ndarray, F: np.ndarray, loops: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """The surface (V,F) with each boundary loop closed by a fan about its centroid (a vertex appended per loop),
+    oriented as the triangles beside it."""
+    V, F = [np.asarray(V, np.float64)], [np.asarray(F, np.int64)]
+    edges = {(int(a), int(b)) for a, b in np.concatenate([F[0][:, [0, 1]], F[0][:, [1, 2]], F[0][:, [2, 0]]])}
+    n = len(V[0])
+    for loop in loops:
+        a, b = loop, np.roll(loop, -1)
+        if (int(a[0]), int(b[0])) in edges:  # the loop runs along its triangles' edges: the cap runs against them
+            a, b = b, a
+        V.append(V[0][loop].mean(0, keepdims=True))
+        F.append(np.stack([a, b, np.full(len(loop), n)], axis=1))
+        n += 1
+    return np.concatenate(V), np.concatenate(F)
+
+
 def mouth_loop(V: np.ndarray, F: np.ndarray, motion: np.ndarray) -> np.ndarray:
     """The boundary loop of the mouth: of the face's loops, the one whose vertices move most (mean of ``motion``
     (V,), e.g. the displacement under the jaw opening) relative to the face's mean motion."""
@@ -118,15 +134,35 @@ def lip_mask_from_loop(V: np.ndarray, F: np.ndarray, loop: np.ndarray, band_mm: 
                        candidates: np.ndarray | None = None) -> np.ndarray:  # fmt: skip
     """(V,) bool: the vertices within ``band_mm`` (rest positions, through the surface's own edges) of the mouth
     loop, among ``candidates`` (V,) bool when given."""
+    d = surface_distance(V, F, loop, band_mm)
+    mask = np.isfinite(d)
+    return mask & candidates if candidates is not None else mask
+
+
+def surface_distance(V: np.ndarray, F: np.ndarray, sources: np.ndarray, limit: float = np.inf) -> np.ndarray:
+    """(V,) distance [mm] along the surface's edges from the nearest of the vertices ``sources``; inf beyond
+    ``limit``."""
     import scipy.sparse as sp
     from scipy.sparse.csgraph import dijkstra
 
     E = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
     w = np.linalg.norm(V[E[:, 0]] - V[E[:, 1]], axis=1)
     G = sp.coo_matrix((w, (E[:, 0], E[:, 1])), shape=(len(V), len(V))).tocsr()
-    d = dijkstra(G, directed=False, indices=np.unique(loop), min_only=True, limit=band_mm)
-    mask = np.isfinite(d)
-    return mask & candidates if candidates is not None else mask
+    return dijkstra(G, directed=False, indices=np.unique(sources), min_only=True, limit=limit)
+
+
+def split_lips(V: np.ndarray, F: np.ndarray, loop: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(upper, lower) (V,) bool: the lip mask's vertices split by the mouth loop's two halves between its corners
+    (its vertices of least and greatest x), each vertex to the half nearer along the surface; the half of greater
+    mean y is the upper lip."""
+    loop = np.asarray(loop)
+    a, b = sorted((int(np.argmin(V[loop, 0])), int(np.argmax(V[loop, 0]))))
+    halves = [loop[a : b + 1], np.concatenate([loop[b:], loop[: a + 1]])]
+    if V[halves[0], 1].mean() < V[halves[1], 1].mean():
+        halves = halves[::-1]
+    d_up, d_low = (surface_distance(V, F, h) for h in halves)
+    upper = mask & (d_up <= d_low)
+    return upper, mask & ~upper
 
 
 def lip_mask_intersects(V: np.ndarray, F: np.ndarray, mask: np.ndarray) -> bool:
@@ -604,7 +640,7 @@ def read_capture_folder(folder, name: str = "", progress: bool = False) -> Captu
             mands.append(T)
             seq.append(np.full(len(P), n_seq))
             rep.setdefault(f"{split}_sequences", []).append({"source": str(rel), "kind": kind, "frames": len(P),
-                                                             "mandible_residual_mm_max": float(res.max())})
+                                                             "mandible_residual_mm_max": float(res.max())})  # fmt: skip
             n_seq += 1
         splits[split] = (np.concatenate(faces), np.concatenate(mands), np.concatenate(seq))
     bar.close()

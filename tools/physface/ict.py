@@ -84,15 +84,20 @@ class FaceKit:
     expressions: np.ndarray  # (K,V,3) expression deltas
 
 
-def read_facekit(folder, n_modes: int) -> FaceKit:
-    """The FaceKit's files from its FaceXModel folder (as the upstream repository lays them out)."""
+def read_facekit(folder, n_modes: int, names: list[str] | None = None) -> FaceKit:
+    """The FaceKit's files from its FaceXModel folder (as the upstream repository lays them out); of its
+    expressions only ``names`` when given (None: all)."""
     folder = Path(folder)
     idx = folder / "vertex_indices.json"
     if not idx.is_file():
         raise InputError(idx, "not found: --facekit must be ICT-FaceKit's FaceXModel folder")
-    names = json.loads(idx.read_text()).get("expressions")
-    if not names:
+    listed = json.loads(idx.read_text()).get("expressions")
+    if not listed:
         raise InputError(idx, "has no 'expressions' list")
+    missing = sorted(set(names or ()) - set(listed))
+    if missing:
+        raise InputError(idx, f"lists no expression {', '.join(missing)}")
+    names = listed if names is None else [n for n in listed if n in names]
     V0, F = load_surface(folder / "generic_neutral_mesh.obj", scale=CM)
 
     def delta(path):
@@ -154,10 +159,21 @@ def read_coefficients(path_or_list, n_available: int) -> np.ndarray:
     return np.pad(c[:n_available], (0, max(0, n_available - len(c))))
 
 
-def fitted_generic_bones(kit: FaceKit, bones_dir, cfg: ICTConfig) -> dict:
+def outer_skin(V: np.ndarray, F: np.ndarray, closed: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """The outer skin (region OUTER) of a FaceKit mesh V (26719,3), F; ``closed``: the face area's holes (the mouth
+    and the eyes) capped (capture_import.cap_holes), so that bone behind the lips or the eyelids counts as inside
+    the head (the open mouth makes the teeth's region look outside, and pushing it inside drags it into the lips)."""
+    Vo, Fo = region_mesh(V, F, OUTER)
+    if not closed:
+        return Vo, Fo
+    return ci.cap_holes(Vo, Fo, [lp for lp in ci.boundary_loops(Fo) if lp.max() < FACE_AREA[1]])
+
+
+def fitted_generic_bones(kit: FaceKit, bones_dir, cfg: ICTConfig, closed: bool = False) -> dict:
     """ArtiSynth's bones fitted into the generic head: the coarse similarity (coarse_alignment_to_ict.json), then
     the skull cap moved to the middle of the head above the other bones and scaled until it lies inside
-    (:func:`_fit_cap`), then every bone pushed smoothly to the margin.
+    (:func:`_fit_cap`), then every bone pushed smoothly to the margin under the outer skin (``closed``: the skin
+    with its mouth and eyes capped, :func:`outer_skin`).
     Returns skull (V,F), mandible (V,F), condyles (2,3) and the fit report."""
     bones_dir = Path(bones_dir)
     al_path = bones_dir / "coarse_alignment_to_ict.json"
@@ -169,7 +185,7 @@ def fitted_generic_bones(kit: FaceKit, bones_dir, cfg: ICTConfig) -> dict:
     def place(P):
         return CM * (s * np.asarray(P) @ R.T + t)
 
-    Vo, Fo = region_mesh(kit.neutral, kit.faces, OUTER)
+    Vo, Fo = outer_skin(kit.neutral, kit.faces, closed)
     parts = []
     for name in (*cfg.skull_parts, cfg.mandible_part):
         V, F = load_surface(bones_dir / name)
@@ -233,48 +249,77 @@ def recording_weights(paths, names: list[str], fps: float, max_frames: int) -> l
     return out
 
 
-def build_ict_capture(facekit_dir, bones_dir, coefficients, recordings, cfg: ICTConfig, name: str = "",
-                      progress: bool = False) -> ci.Capture:  # fmt: skip
-    """One FaceKit identity as a capture (see the module docstring)."""
-    from tqdm.auto import tqdm
-
-    bar = tqdm(total=5, desc=f"import-ict {name}".strip(), unit="step", disable=not progress)
-    bar.set_postfix_str("FaceKit")
+def facekit_identity(facekit_dir, coefficients, names: list[str] | None = None) -> tuple[FaceKit, np.ndarray,
+                                                                                          np.ndarray]:  # fmt: skip
+    """(the FaceKit with the expressions ``names`` (None: all), the identity's coefficients, its vertices (V,3))
+    for coefficients as :func:`read_coefficients` takes them."""
     n_modes = len(list(Path(facekit_dir).glob("identity[0-9][0-9][0-9].obj")))
-    kit = read_facekit(facekit_dir, n_modes)
-    bar.update()
+    kit = read_facekit(facekit_dir, n_modes, names)
     c = read_coefficients(coefficients, len(kit.modes))
-    if len(recordings) <= cfg.test_recordings:
-        raise InputError(None, f"{len(recordings)} recording(s) given; test_recordings={cfg.test_recordings} leaves "
-                               "none to train on")  # fmt: skip
-    Vid = kit.neutral + np.einsum("m,mvc->vc", c, kit.modes[: len(c)])
-    rep: dict = {"identity": name, "source": "ict", "coefficients": c.tolist()}
+    return kit, c, kit.neutral + np.einsum("m,mvc->vc", c, kit.modes[: len(c)])
 
-    # expressions and their mandible (lower-teeth Kabsch)
+
+@dataclass
+class ICTHead:
+    """One FaceKit identity's head [mm] with what a capture needs besides its frames (:func:`ict_head`)."""
+
+    face: tuple
+    """The tissue surface (V,F) (the region TISSUE: face, head and neck, mouth and eye sockets)."""
+    skull: tuple
+    mandible: tuple
+    generic: dict
+    """:func:`fitted_generic_bones` on the generic head."""
+    condyles: np.ndarray
+    """(2,3) the condyle centres on this head."""
+    hinge: dict
+    """The jaw hinge on this head (capture_import.hinge_from_expressions): origin, axis, expression, angle."""
+    generic_hinge: dict
+    """The same on the generic head."""
+    frame: np.ndarray
+    """(4,4) the jaw frame: x the hinge, z forward."""
+    expressions_mandible: np.ndarray
+    """(K,4,4) the mandible per expression, from the lower teeth."""
+    mouth_loop: np.ndarray
+    """Vertex indices of the face's boundary loop that moves most with the jaw opening (the mouth)."""
+    lip_mask: np.ndarray
+    """(V,) bool: the lip band around the mouth loop, shrunk until it does not intersect itself at rest."""
+    report: dict
+    """What was measured: expression_mandible, bones, jaw_hinge, lip_mask (import_report.json's keys)."""
+
+
+def ict_head(kit: FaceKit, bones_dir, Vid: np.ndarray, names: list[str], deltas: np.ndarray, cfg: ICTConfig,
+             bar=None, closed: bool = False) -> ICTHead:  # fmt: skip
+    """The head of the identity Vid (V,3) of ``kit``: the mandible per expression (deltas (K,V,3), the lower teeth's
+    Kabsch fit), ArtiSynth's bones fitted into the generic head and warped onto this one (kept under the outer
+    skin, ``closed``: with its mouth and eyes capped, :func:`outer_skin`), the jaw hinge from the jaw opening's
+    screw axis near the condyles, the tissue surface and its lip mask. ``bar``: a tqdm bar stepped over the three
+    fits."""
+    step = bar.set_postfix_str if bar is not None else (lambda _: None)
+    done = bar.update if bar is not None else (lambda: None)
+    rep: dict = {}
     teeth = slice(*LOWER_TEETH)
-    names, deltas = capture_basis(kit, cfg.expressions)
-    E_full = Vid[None] + deltas
-    mand_k, res_k = ci.track_rigid(Vid[teeth], E_full[:, teeth])
+    mand_k, res_k = ci.track_rigid(Vid[teeth], (Vid[None] + deltas)[:, teeth])
     rep["expression_mandible"] = {"tracked_from": "the lower teeth (Kabsch)",
                                   "residual_mm": dict(zip(names, res_k.round(4).tolist())),
                                   "residual_mm_max": float(res_k.max())}  # fmt: skip
 
     # bones: fitted into the generic head, warped onto this identity
-    bar.set_postfix_str("bones into the generic head")
-    generic = fitted_generic_bones(kit, bones_dir, cfg)
-    bar.update()
-    bar.set_postfix_str("bones onto the identity")
-    Vo_g, Fo = region_mesh(kit.neutral, kit.faces, OUTER)
-    Vo_i, _ = region_mesh(Vid, kit.faces, OUTER)
+    step("bones into the generic head")
+    generic = fitted_generic_bones(kit, bones_dir, cfg, closed)
+    done()
+    step("bones onto the identity")
+    Vo_g, Fo = outer_skin(kit.neutral, kit.faces, closed)
+    Vo_i, _ = outer_skin(Vid, kit.faces, closed)
     bones, brep = identity_bones(generic, Vo_g, Vo_i, Fo, cfg.bone_margin_mm)
-    bar.update()
-    bar.set_postfix_str("lip mask")
+    done()
+    step("lip mask")
     face_area = np.zeros(len(Vo_g), bool)
     face_area[slice(*FACE_AREA)] = True
     th_g = ci.tissue_thickness(Vo_g, Fo, np.concatenate([generic["skull"][0], generic["mandible"][0]]), face_area)
     th_i = ci.tissue_thickness(Vo_i, Fo, np.concatenate([bones["skull"][0], bones["mandible"][0]]), face_area)
     rep["bones"] = {"generic_fit": generic["report"], "identity_fit": brep,
-                    "face_tissue_median_mm": {"generic": float(np.median(th_g)), "identity": float(np.median(th_i))}}
+                    "face_tissue_median_mm": {"generic": float(np.median(th_g)),
+                                              "identity": float(np.median(th_i))}}  # fmt: skip
 
     # jaw hinge from the jaw opening's screw axis, near the fitted condyles
     hinge = ci.hinge_from_expressions(names, mand_k, bones["condyles"])
@@ -290,10 +335,31 @@ def build_ict_capture(facekit_dir, bones_dir, coefficients, recordings, cfg: ICT
     motion = np.linalg.norm(deltas[names.index(hinge["expression"]), : FACE_AREA[1]], axis=1)
     loop = max(loops, key=lambda lp: motion[lp].mean())
     lips, band = ci.safe_lip_mask(V, F, loop, cfg.lip_band_mm)
-    bar.update()
-    bar.set_postfix_str("performances")
+    done()
     rep["lip_mask"] = {"from": "the mouth's boundary loop of the face area", "loop_vertices": len(loop),
                        "band_mm": band, "n_vertices": int(lips.sum())}  # fmt: skip
+    return ICTHead((V, F), bones["skull"], bones["mandible"], generic, bones["condyles"], hinge, g_hinge, frame,
+                   mand_k, loop, lips, rep)  # fmt: skip
+
+
+def build_ict_capture(facekit_dir, bones_dir, coefficients, recordings, cfg: ICTConfig, name: str = "",
+                      progress: bool = False) -> ci.Capture:  # fmt: skip
+    """One FaceKit identity as a capture (see the module docstring)."""
+    from tqdm.auto import tqdm
+
+    bar = tqdm(total=5, desc=f"import-ict {name}".strip(), unit="step", disable=not progress)
+    bar.set_postfix_str("FaceKit")
+    kit, c, Vid = facekit_identity(facekit_dir, coefficients)
+    bar.update()
+    if len(recordings) <= cfg.test_recordings:
+        raise InputError(None, f"{len(recordings)} recording(s) given; test_recordings={cfg.test_recordings} leaves "
+                               "none to train on")  # fmt: skip
+    rep: dict = {"identity": name, "source": "ict", "coefficients": c.tolist()}
+    names, deltas = capture_basis(kit, cfg.expressions)
+    head = ict_head(kit, bones_dir, Vid, names, deltas, cfg, bar)
+    rep.update(head.report)
+    bar.set_postfix_str("performances")
+    teeth = slice(*LOWER_TEETH)
 
     # performances: the recordings through the FaceKit's linear rig
     Ws = recording_weights(recordings, kit.expression_names, cfg.fps, cfg.max_frames_per_recording)
@@ -313,12 +379,13 @@ def build_ict_capture(facekit_dir, bones_dir, coefficients, recordings, cfg: ICT
         splits["test"] = splits["train"]
 
     Vg, _ = region_mesh(kit.neutral, kit.faces, TISSUE)
+    generic, g_hinge = head.generic, head.generic_hinge
     template = {"face_vertices": Vg, "skull_vertices": generic["skull"][0], "mandible_vertices": generic["mandible"][0],
                 "jaw_origin": g_hinge["origin"], "jaw_axis": g_hinge["axis"]}  # fmt: skip
-    cap = ci.Capture(face=(V, F), skull=bones["skull"], mandible=bones["mandible"], template=template,
-                     expression_names=names, expressions_face=E_full[:, TISSUE[0] : TISSUE[1]],
-                     expressions_mandible=mand_k, lip_mask=lips, jaw_frame=frame, fps=cfg.fps, splits=splits,
-                     report=rep)  # fmt: skip
+    cap = ci.Capture(face=head.face, skull=head.skull, mandible=head.mandible, template=template,
+                     expression_names=names, expressions_face=(Vid[None] + deltas)[:, TISSUE[0] : TISSUE[1]],
+                     expressions_mandible=head.expressions_mandible, lip_mask=head.lip_mask, jaw_frame=head.frame,
+                     fps=cfg.fps, splits=splits, report=rep)  # fmt: skip
     cap.check(facekit_dir)
     bar.update()
     bar.close()
