@@ -43,7 +43,7 @@ def _lip_gap(V, tpl):
 
 
 def test_template_lips_are_separate_and_closer_than_a_cell(cfg, phys):
-    tpl = cfg.template()
+    tpl = cfg.build_template()
     assert tpl.upper_lip.any() and tpl.lower_lip.any()
     assert not (tpl.upper_lip & tpl.lower_lip).any()
     assert np.array_equal(tpl.lip_mask, tpl.upper_lip | tpl.lower_lip)
@@ -71,7 +71,7 @@ def test_template_lips_are_separate_and_closer_than_a_cell(cfg, phys):
 
 
 def test_identities_correspond_and_are_smooth_non_folding_maps(cfg, phys):
-    tpl = cfg.template()
+    tpl = cfg.build_template()
     X = tpl.face_vertices
     for name in ("id0", "id1"):
         V, F = phys[name].meshes["face"]
@@ -107,7 +107,7 @@ def test_styles_differ_and_are_nonlinear(cfg, phys):
         a, g, pr = sample_style(cfg, name)(E)
         face, _ = p.solve(a, ph.jaw_transforms(p.frame, g, pr))
         prm = sample_identity(cfg.seed, name)
-        disp[name] = psi_inverse(prm, face.reshape(-1, 3)).reshape(face.shape) - cfg.template().face_vertices
+        disp[name] = psi_inverse(prm, face.reshape(-1, 3)).reshape(face.shape) - cfg.build_template().face_vertices
     for i in range(len(ks)):
         d0, d1 = disp["id0"][i], disp["id1"][i]
         mag = np.linalg.norm(d0, axis=1).mean()
@@ -138,6 +138,7 @@ def test_only_synth_and_evaluation_touch_truth():
     """No stage but the generator and the evaluation may reference an identity's truth/ folder."""
     pkg = ROOT / "tools" / "physface"
     pattern = re.compile(r"""['"]truth['"/]|truth/|truth_dir|out[-_]truth|/\s*['"]truth""")
+
     def allowed(p):
         name = p.parts[-1] if len(p.parts) == 1 else p.parts[0]
         return p.parts[0] == "synth" or p.as_posix() == "cli/synth.py" or re.match(r"(eval|evaluate)(\.py|$)", name)
@@ -156,7 +157,10 @@ def test_only_synth_and_evaluation_touch_truth():
     [({"n_expressions": 0}, "n_expressions"), ({"n_train_frames": -1}, "n_train_frames"),
      ({"seed": 1.5}, "seed"), ({"bogus": 1}, "bogus"), ({"noise_mm": -0.1}, "noise_mm"),
      ({"sim_spacing_mm": 0}, "sim_spacing_mm"), ({"identities": {"train": ["a"]}}, "identities"),
-     ({"transfer_pairs": [["id0", "nobody"]]}, "transfer_pairs")],
+     ({"transfer_pairs": [["id0", "nobody"]]}, "transfer_pairs"), ({"template": {"source": "scan"}}, "template"),
+     ({"template": {"source": "ict", "bones": "b"}}, "template.facekit"),
+     ({"template": {"source": "procedural", "bogus": 1}}, "template"),
+     ({"template": {"source": "ict", "facekit": "f", "bones": "b", "rest_jaw_open": 1.0}}, "rest_jaw_open")],
 )  # fmt: skip
 def test_bad_config_values_are_refused(patch, key):
     with pytest.raises(ValueError, match=key):

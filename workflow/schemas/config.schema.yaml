@@ -479,6 +479,43 @@ properties:
         description: 'Render the K expressions to capture/contact_sheet.png (false: a 1x1 placeholder image).'
         type: boolean
         default: true
+      template:
+        description: >-
+          The canonical template every synthetic identity deforms - procedural (the generator's own mask, built
+          from face_vertices, bone_vertices, lip_gap_mm, contour_grid_mm; no download) or ict (an ICT-FaceKit
+          identity's head with ArtiSynth's bones fitted into it, as physface import-ict makes it; the muscle lines
+          and identity modes are carried onto it through landmarks). Paths are relative to the run directory.
+          Absent - procedural (no default is filled in, so the default configuration's synth settings, and with
+          them its DAG, stay as they were).
+        type: object
+        additionalProperties: false
+        required: [source]
+        properties:
+          source:
+            description: procedural or ict.
+            enum: [procedural, ict]
+            default: procedural
+          facekit:
+            description: 'ict - ICT-FaceKit''s FaceXModel folder.'
+            type: string
+            default: ""
+          bones:
+            description: 'ict - the ArtiSynth jaw bones folder (maxilla.obj, cranium.obj, jaw.obj, coarse_alignment_to_ict.json).'
+            type: string
+            default: ""
+          coefficients:
+            description: 'ict - the FaceKit identity''s coefficients - a JSON file (identity_coefficients) or a list (empty - the generic head).'
+            type: [string, array]
+            items: {type: number}
+            default: []
+          rest_jaw_open:
+            description: >-
+              ict - weight of the FaceKit's jawOpen in the rest pose, in [0, 1) - parted lips (the FaceKit's
+              closed lips touch, and the truth lattice glues touching lips - the upper lip then follows the jaw).
+            type: number
+            minimum: 0
+            exclusiveMaximum: 1
+            default: 0.15
   seed:
     description: Seed of the learned stages (mapping pretraining, actuation training, evaluation).
     type: integer

@@ -30,8 +30,9 @@ log = logging.getLogger("physface.synth")
 def command(identity, config_json, out_capture, out_truth, progress):
     """Generate one synthetic identity: neutral meshes, K expressions and performances, simulated.
 
-    The identity is a smooth deformation of a procedural template; its expressions are simulated with the
-    project's shape-targeting solver from ground-truth muscle actuations and an identity-specific style.
+    The identity is a smooth deformation of a procedural template (or, with the config's template {"source":
+    "ict", ...}, of an ICT-FaceKit head with ArtiSynth's bones fitted into it); its expressions are simulated with
+    the project's shape-targeting solver from ground-truth muscle actuations and an identity-specific style.
     Everything is deterministic in the config's seed and the identity's name (--seed is not used: the data
     set's seed is part of the config). Every file is computed first and written at the end, atomically.
 

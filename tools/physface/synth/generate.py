@@ -2,7 +2,8 @@
 
 Pipeline for identity ``name`` (everything deterministic in ``(seed, name)``):
 
-1. the canonical template (:mod:`.template`), deformed by the identity's ``psi`` (:mod:`.identity`);
+1. the canonical template (:mod:`.template`, or an ICT-FaceKit head: :mod:`.ict_template`), deformed by the
+   identity's ``psi`` (:mod:`.identity`);
 2. a lattice voxelized from the identity's neutral meshes (``sim_spacing_mm``), the muscle fields warped into
    its material space at the lattice's Gauss points (Eq. 3 of the paper: ``A_id(x) = R^T A(psi^-1(x)) R``);
 3. blendweights -> activations and jaw motion through the identity's style (:mod:`.physics`): the K static
@@ -33,7 +34,7 @@ from ..io import atomic_path, save_npz
 from . import physics as ph
 from .identity import IdentityParams, identity_meshes, jaw_frame, psi_inverse, psi_jacobian, rng_for
 from .identity import sample_identity as _sample_identity
-from .template import MOUTH_HALF_WIDTH, Template, build_template
+from .template import Template, build_template
 
 log = logging.getLogger("physface.synth")
 
@@ -49,6 +50,55 @@ def _default_identities():
 
 def _default_pairs():
     return [["id0", "id1"], ["id1", "id0"]]
+
+
+TEMPLATE_SOURCES = ("procedural", "ict")
+
+
+@dataclass(frozen=True)
+class TemplateConfig:
+    """The generator's canonical template (``synth.template``): the procedural mask or an ICT-FaceKit head."""
+
+    source: str = "procedural"
+    """procedural (:mod:`.template`, built from face_vertices, bone_vertices, lip_gap_mm, contour_grid_mm) or ict
+    (an ICT-FaceKit identity's head with ArtiSynth's bones fitted into it, as ``physface import-ict`` makes it)."""
+    facekit: str = ""
+    """ict: ICT-FaceKit's FaceXModel folder."""
+    bones: str = ""
+    """ict: the ArtiSynth jaw bones folder (maxilla.obj, cranium.obj, jaw.obj, coarse_alignment_to_ict.json)."""
+    coefficients: str | tuple = ()
+    """ict: the FaceKit identity's coefficients, a JSON file (identity_coefficients, as the FaceKit's sample) or
+    a list (empty: the generic head), as ``imported.*.coefficients`` takes them."""
+    rest_jaw_open: float = 0.15
+    """ict: weight of the FaceKit's jawOpen in the rest pose, in [0, 1): the lips parted (closed FaceKit lips touch,
+    and the truth lattice glues touching lips: at 10 mm the upper lip's middle then follows a 14 degree jaw opening
+    by 23 mm, against 4 mm at 0.15)."""
+
+    def __post_init__(self):
+        if self.source not in TEMPLATE_SOURCES:
+            raise ValueError(f"template.source must be one of {', '.join(TEMPLATE_SOURCES)}, got {self.source!r}")
+        c = self.coefficients
+        if isinstance(c, (list, tuple)):
+            if not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in c):
+                raise ValueError(f"template.coefficients must be a file name or a list of numbers, got {c!r}")
+            object.__setattr__(self, "coefficients", tuple(float(x) for x in c))
+        elif not isinstance(c, str) or not c:
+            raise ValueError(f"template.coefficients must be a file name or a list of numbers, got {c!r}")
+        r = self.rest_jaw_open
+        if isinstance(r, bool) or not isinstance(r, (int, float)) or not 0.0 <= r < 1.0:
+            raise ValueError(f"template.rest_jaw_open must be a number in [0, 1), got {r!r}")
+        if self.source == "ict":
+            for key in ("facekit", "bones"):
+                if not isinstance(getattr(self, key), str) or not getattr(self, key):
+                    raise ValueError(f"template.{key} must name a folder when template.source is ict")
+
+    @classmethod
+    def from_dict(cls, d: dict | None) -> TemplateConfig:
+        return build_config(cls, d, "synth.template")
+
+
+def _default_template():
+    return {"source": "procedural"}
 
 
 @dataclass(frozen=True)
@@ -124,8 +174,16 @@ class SynthConfig:
     """Test frames with transfer/retarget truth: the first min(pair_frames, n_test_frames) of the test curves."""
     contact_sheet: bool = True
     """Render the K expressions to capture/contact_sheet.png (off-screen pyvista); false: a 1x1 placeholder."""
+    template: TemplateConfig | dict = field(default_factory=_default_template)
+    """The canonical template (:class:`TemplateConfig` as a mapping): {source: procedural} (default) or {source:
+    ict, facekit: DIR, bones: DIR, coefficients: FILE or [...]}; becomes a TemplateConfig."""
 
     def __post_init__(self):
+        if not isinstance(self.template, TemplateConfig):
+            if not isinstance(self.template, dict):
+                raise ValueError(f"template must be a mapping with a source, got {self.template!r}")
+            object.__setattr__(self, "template", TemplateConfig.from_dict(self.template))
+
         def integer(name, lo):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)):
@@ -215,7 +273,13 @@ class SynthConfig:
         return SimConfig(rtol=self.rtol, max_iter=self.max_iter, anderson=self.anderson,
                          attachment_weight=self.attachment_weight)  # fmt: skip
 
-    def template(self) -> Template:
+    def build_template(self) -> Template:
+        """The canonical template of :attr:`template` (cached per process)."""
+        t = self.template
+        if t.source == "ict":
+            from .ict_template import build_ict_template
+
+            return build_ict_template(t.facekit, t.bones, t.coefficients, float(t.rest_jaw_open))
         return build_template(
             self.face_vertices, self.bone_vertices, float(self.lip_gap_mm), float(self.contour_grid_mm)
         )
@@ -225,8 +289,8 @@ class SynthConfig:
 
 
 def sample_identity(config: SynthConfig, name: str) -> IdentityParams:
-    """Identity ``name``'s deformation psi (deterministic in config.seed and name)."""
-    return _sample_identity(config.seed, name, scale=config.identity_scale)
+    """Identity ``name``'s deformation psi of the config's template (deterministic in config.seed and name)."""
+    return _sample_identity(config.seed, name, scale=config.identity_scale, template=config.build_template())
 
 
 def sample_style(config: SynthConfig, name: str) -> ph.StyleParams:
@@ -345,7 +409,7 @@ def identity_physics(config: SynthConfig, name: str) -> IdentityPhysics:
     """Voxelize identity ``name``'s neutral meshes and warp the canonical muscle fields onto its Gauss points."""
     from ..voxelize import VoxelizeConfig, voxelize
 
-    tpl = config.template()
+    tpl = config.build_template()
     params = sample_identity(config, name)
     meshes = identity_meshes(params, tpl)
     vcfg = VoxelizeConfig(spacing_mm=float(config.sim_spacing_mm), subsamples=int(config.voxel_subsamples))
@@ -358,7 +422,8 @@ def identity_physics(config: SynthConfig, name: str) -> IdentityPhysics:
     w, d = muscles.support(Xq)
     d_id = np.einsum("nji,mnj->mni", R, d)
     G = ph.fibre_exponents(w, d_id)
-    return IdentityPhysics(name, params, meshes, hexmesh, emb, jaw_frame(params), G, config.sim_config(), report,
+    frame = jaw_frame(params, tpl.jaw_origin, tpl.jaw_axis)
+    return IdentityPhysics(name, params, meshes, hexmesh, emb, frame, G, config.sim_config(), report,
                            int(config.batch))  # fmt: skip
 
 
@@ -402,7 +467,7 @@ def _interpenetrate(face, tpl: Template, frame: np.ndarray, frames: np.ndarray, 
     """Push the lower-lip vertices of ``frames`` up (the jaw frame's y) by ``depth`` [mm], tapering to the corners."""
     out = face.copy()
     low = np.flatnonzero(tpl.lower_lip)
-    xr = np.clip(np.abs(tpl.face_vertices[low, 0]) / (MOUTH_HALF_WIDTH + 3.0), 0.0, 1.0)
+    xr = np.clip(np.abs(tpl.face_vertices[low, 0] - tpl.ring_centre[0]) / (tpl.mouth_half_width + 3.0), 0.0, 1.0)
     taper = 0.5 * (1.0 + np.cos(np.pi * xr))
     up = frame[:3, 1]
     out[np.ix_(frames, low)] += depth * taper[None, :, None] * up
@@ -415,7 +480,7 @@ def generate_identity(config: SynthConfig, name: str, progress: bool = False) ->
         raise ValueError(f"unknown identity {name!r}: the synth config names {config.all_identities}")
     t0, c0 = time.perf_counter(), time.process_time()
     torch_threads = torch.get_num_threads()
-    tpl = config.template()
+    tpl = config.build_template()
     t_tpl = time.perf_counter() - t0
     phys = identity_physics(config, name)
     t_vox = time.perf_counter() - t0 - t_tpl

@@ -4,7 +4,8 @@
 
 with ``L`` (3,3) a small linear part about the centre ``c``, and Gaussian radial modes (centre ``p_j`` [mm], width
 ``s_j`` [mm], vector amplitude ``a_j`` [mm]): semantic ones (jaw width, lip thickness, nose, chin, cheeks,
-forehead) plus a few random wide ones. The same ``psi`` moves every template mesh, so identities are in exact
+forehead) plus a few random wide ones, placed in the procedural template's frame and carried onto the template in
+use. The same ``psi`` moves every template mesh, so identities are in exact
 topological correspondence with the template (the canonical space of the paper, section 4.2) and with each
 other. ``psi`` is checked not to fold (``det d psi / dX > 0`` on sample points); ``psi^{-1}`` is evaluated by
 Newton iterations started from a fixed-point step.
@@ -109,10 +110,14 @@ def _semantic_modes(rng: np.random.Generator, scale: float):
     return C, S, A
 
 
-def sample_identity(seed: int, name: str, scale: float = 1.0, n_random: int = 4) -> IdentityParams:
+def sample_identity(seed: int, name: str, scale: float = 1.0, n_random: int = 4,
+                    template: Template | None = None) -> IdentityParams:  # fmt: skip
     """The deformation of identity ``name``: deterministic in (seed, name); ``scale`` multiplies every amplitude.
 
-    Shrinks the amplitudes until ``det d psi/dX >= 0.5`` on a dense sample of the template's bounding box.
+    The modes are drawn in the procedural template's frame; on another ``template`` (None: the procedural one)
+    their centres are carried over by :meth:`Template.place` and their widths and amplitudes scaled by
+    :attr:`Template.scale`. Shrinks the amplitudes until ``det d psi/dX >= 0.5`` on a dense sample of the
+    template's bounding box.
     """
     rng = rng_for(seed, "identity", name)
     lin = scale * np.diag(rng.normal(0.0, 0.05, 3)) + scale * rng.normal(0.0, 0.015, (3, 3))
@@ -124,6 +129,12 @@ def sample_identity(seed: int, name: str, scale: float = 1.0, n_random: int = 4)
         A.append(scale * rng.normal(0.0, 2.0, 3))
     p = IdentityParams(np.asarray(lin), np.array([0.0, 8.0, 20.0]), np.asarray(C, np.float64),
                        np.asarray(S, np.float64), np.asarray(A, np.float64))  # fmt: skip
+    if template is not None and template.source != "procedural":
+        s = template.scale
+        p = IdentityParams(p.linear, template.place(p.centre), template.place(p.rbf_centers), s * p.rbf_sigma,
+                           s * p.rbf_amp)  # fmt: skip
+        V = np.concatenate([V for V, _ in template.meshes().values()])
+        lo, hi = V.min(0), V.max(0)
     grid = np.stack(np.meshgrid(*[np.linspace(lo[i] - 5, hi[i] + 5, 16) for i in range(3)], indexing="ij"), -1)
     Q = np.concatenate([grid.reshape(-1, 3), np.asarray(p.rbf_centers)])
     for _ in range(20):
@@ -144,7 +155,8 @@ def identity_meshes(p: IdentityParams, template: Template) -> dict[str, tuple[np
 
 
 def jaw_frame(p: IdentityParams, origin=JAW_ORIGIN, axis=JAW_AXIS) -> np.ndarray:
-    """(4,4) identity jaw frame -> world: origin psi(o), x axis along d psi * hinge axis, z forward (orthonormal)."""
+    """(4,4) identity jaw frame -> world: origin psi(o), x axis along d psi * hinge axis, z forward (orthonormal);
+    origin and axis: the template's hinge (default: the procedural one's)."""
     o = psi(p, origin[None])[0]
     J = psi_jacobian(p, origin[None])[0]
     ex = J @ axis

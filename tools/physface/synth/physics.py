@@ -29,7 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .identity import rng_for
-from .template import MOUTH_HALF_WIDTH, MOUTH_Y, Template
+from .template import MOUTH_Y, Template
 
 #: ARKit-like names of the first 20 expressions; more are numbered ``expr20``, ``expr21``, ...
 EXPRESSION_NAMES = (
@@ -38,8 +38,9 @@ EXPRESSION_NAMES = (
     "noseSneer_L", "noseSneer_R", "mouthStretch_L", "mouthStretch_R", "mouthRollLower", "jawForward",
 )  # fmt: skip
 
-# (name, kind, origin, insertion) in the canonical space [mm], x to the face's left; "ring" = orbicularis oris.
-# Points are rough: they are snapped to the skin and moved inward by the muscle depth.
+# (name, origin, insertion) in the procedural template's frame [mm], x to the face's left; None = the orbicularis
+# oris ring (the template's). Points are rough: carried onto the template in use (Template.place), snapped to its
+# skin and moved inward by the muscle depth.
 _MUSCLES = [
     ("zygomaticus_L", (38, 6, 36), (22, MOUTH_Y, 45)),
     ("zygomaticus_R", (-38, 6, 36), (-22, MOUTH_Y, 45)),
@@ -185,18 +186,20 @@ class Muscles:
 
 
 def build_muscles(template: Template, depth_mm: float = 4.0, radius_mm: float = 6.0) -> Muscles:
-    """Snap the rough muscle points to the template's skin and move them ``depth_mm`` inward."""
+    """Carry the rough muscle points onto the template (:meth:`Template.place`), snap them to its skin and move
+    them ``depth_mm`` inward; the ring is the template's."""
     import igl
 
     V, F = template.face_vertices, template.face_faces
     N = igl.per_vertex_normals(V, F)
     from scipy.spatial import cKDTree
 
-    tree = cKDTree(V)
+    skin = np.arange(len(V)) if template.skin is None else np.flatnonzero(template.skin)
+    tree = cKDTree(V[skin])
 
     def inward(p):
-        _, i = tree.query(np.asarray(p, float))
-        return V[i] - depth_mm * N[i]
+        _, i = tree.query(template.place(p))
+        return V[skin[i]] - depth_mm * N[skin[i]]
 
     M = len(_MUSCLES)
     o = np.full((M, 3), np.nan)
@@ -207,9 +210,8 @@ def build_muscles(template: Template, depth_mm: float = 4.0, radius_mm: float = 
             ring[m] = True
         else:
             o[m], ins[m] = inward(a), inward(b)
-    centre = np.array([0.0, MOUTH_Y, 47.0])
-    return Muscles(MUSCLE_NAMES, o, ins, np.full(M, radius_mm), ring, centre,
-                   np.array([MOUTH_HALF_WIDTH + 2.0, 9.0]), 5.0)  # fmt: skip
+    return Muscles(MUSCLE_NAMES, o, ins, np.full(M, radius_mm), ring, template.ring_centre.copy(),
+                   template.ring_radii.copy(), float(template.ring_depth))  # fmt: skip
 
 
 def fibre_exponents(w: np.ndarray, d: np.ndarray) -> np.ndarray:

@@ -9,13 +9,17 @@ preserved) to about ``face_vertices`` face vertices.
 Axes: x to the face's left, y up, z forward (out of the face); the mouth slit lies in the plane
 ``y = MOUTH_Y``; the jaw hinge is the x axis through the condyles at ``JAW_ORIGIN``.
 The template is a deterministic function of its settings, cached per process.
+
+Another head can be the template (:mod:`.ict_template`: an ICT-FaceKit head). What the generator places by hand
+(muscle lines, identity modes) is written in this template's frame and carried onto another head through
+:meth:`Template.place`, a thin-plate map through landmarks both heads have (:data:`LANDMARKS`).
 """
 
 from __future__ import annotations
 
 import functools
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -33,6 +37,22 @@ JAW_AXIS = np.array([1.0, 0.0, 0.0])
 """canonical hinge axis (unit): rotation about +x by a positive angle opens the mouth."""
 BACK_Z = -22.0
 """the face volume is cut by the plane z = BACK_Z (the back of the mask)."""
+RING_CENTRE = np.array([0.0, MOUTH_Y, 47.0])
+"""centre of the orbicularis oris ring, behind the lips [mm]."""
+RING_RADII = np.array([MOUTH_HALF_WIDTH + 2.0, 9.0])
+"""half axes (x, y) of the orbicularis oris ring [mm]."""
+RING_DEPTH = 5.0
+"""the ring's half extent along z [mm]."""
+LANDMARK_NAMES = ("nose_tip", "nasion", "brow_L", "brow_R", "mouth_corner_L", "mouth_corner_R", "upper_lip",
+                  "lower_lip", "chin", "condyle_L", "condyle_R")  # fmt: skip
+"""Points every template names: skin points of the face (the Multi-PIE 68 landmarks 30, 27, 24, 19, 54, 48, 51,
+57, 8: nose tip, nasion, brow centres, mouth corners, upper and lower lip on the midline, chin) and the condyles."""
+LANDMARKS = np.array([[0.0, -3.3, 65.0], [0.0, 29.2, 56.1], [25.8, 33.8, 45.2], [-25.8, 33.8, 45.2],
+                      [21.5, MOUTH_Y, 47.5], [-21.5, MOUTH_Y, 47.5], [0.0, -19.8, 55.7], [0.0, -28.0, 54.8],
+                      [0.0, -56.5, 45.0], [35.0, -6.0, -8.0], [-35.0, -6.0, -8.0]])  # fmt: skip
+"""(L,3) :data:`LANDMARK_NAMES` on this template [mm]: skin vertices of the default build near the design's
+features (the brows where the frontalis inserts, the mouth corners at the slit's ends, the chin below its bump)
+and the condyles' centres."""
 
 
 @dataclass(frozen=True)
@@ -54,6 +74,21 @@ class Template:
     jaw_origin: np.ndarray
     jaw_axis: np.ndarray
     lip_gap_mm: float
+    """the lips' gap at rest [mm] (0: they touch)."""
+    source: str = "procedural"
+    """procedural (this module) or ict (:func:`.ict_template.build_ict_template`)."""
+    skin: np.ndarray | None = None
+    """(V,) bool: the face vertices on the outer skin, where muscle lines are snapped (None: every vertex)."""
+    landmarks: np.ndarray = field(default_factory=lambda: LANDMARKS.copy())
+    """(L,3) the points :data:`LANDMARK_NAMES` on this template [mm]."""
+    mouth_half_width: float = MOUTH_HALF_WIDTH
+    """half the distance between the mouth corners [mm]."""
+    ring_centre: np.ndarray = field(default_factory=lambda: RING_CENTRE.copy())
+    """(3,) centre of the orbicularis oris ring [mm]; its x is the mouth's middle."""
+    ring_radii: np.ndarray = field(default_factory=lambda: RING_RADII.copy())
+    """(2,) the ring's half axes (x, y) [mm]."""
+    ring_depth: float = RING_DEPTH
+    """the ring's half extent along z [mm]."""
 
     def meshes(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
         return {
@@ -61,6 +96,30 @@ class Template:
             "skull": (self.skull_vertices, self.skull_faces),
             "mandible": (self.mandible_vertices, self.mandible_faces),
         }
+
+    def place(self, P: np.ndarray) -> np.ndarray:
+        """Points P (n,3) or (3,) [mm] given in the procedural template's frame, on this template: unchanged on
+        the procedural one, else through the thin-plate map that takes :data:`LANDMARKS` to ``landmarks``."""
+        P = np.asarray(P, np.float64)
+        if self.source == "procedural":
+            return P
+        return self._landmark_map(P.reshape(-1, 3)).reshape(P.shape)
+
+    @functools.cached_property
+    def _landmark_map(self):
+        from scipy.interpolate import RBFInterpolator
+
+        rbf = RBFInterpolator(LANDMARKS, self.landmarks - LANDMARKS, kernel="thin_plate_spline", degree=1)
+        return lambda X: X + rbf(X)
+
+    @property
+    def scale(self) -> float:
+        """How much larger this template is than the procedural one: the ratio of the landmarks' RMS spreads."""
+        if self.source == "procedural":
+            return 1.0
+        from ..io import rms_spread
+
+        return float(rms_spread(self.landmarks) / rms_spread(LANDMARKS))
 
 
 # ------------------------------------------------------------------------------------------ SDF primitives
