@@ -20,7 +20,7 @@ import torch
 
 from .blendshapes import linear_rig
 from .config import split_seed
-from .train import IdentityData, Inference, Trainer
+from .train import IdentityData, Inference, ModelDriver, Trainer
 
 log = logging.getLogger("physface.evaluate")
 
@@ -30,7 +30,7 @@ def load_model(model_path, meta_path, identities: list[IdentityData], device="cp
     ``bases_path``: its bases.npz (default: beside ``model_path``), read for the network's basis_components."""
 
     from .io import InputError
-    from .train import _model_config, load_model_meta
+    from .train import _model_config, load_model_meta, load_weights
 
     meta = load_model_meta(meta_path)
     names = [d.name for d in identities]
@@ -38,17 +38,13 @@ def load_model(model_path, meta_path, identities: list[IdentityData], device="cp
         raise InputError(meta_path, f"model trained on {meta['identities']}, evaluation given {names}")
     cfg = _model_config(meta, meta_path)
     tr = Trainer(identities, cfg.for_evaluation(), device=device)
-    try:
-        tr.model.load_state_dict(torch.load(model_path, map_location=tr.device, weights_only=True))
-    except Exception as exc:
-        raise InputError(model_path, f"cannot be loaded as the model of {meta_path} ({exc})") from exc
-    tr.model.eval()
+    load_weights(tr.model, model_path, meta_path)
     tr.use_stored_components(Path(model_path).with_name("bases.npz") if bases_path is None else bases_path)
     return tr
 
 
 @torch.no_grad()
-def reconstruct(trainer: Trainer, k: int, weights: np.ndarray, batch: int = 8, style: torch.Tensor | None = None
+def reconstruct(trainer: ModelDriver, k: int, weights: np.ndarray, batch: int = 8, style: torch.Tensor | None = None
                 ) -> np.ndarray:  # fmt: skip
     """Faces (T,V,3) [mm] of identity k driven by blendweights (T,K), frames in order, in its own style or in
     the style code ``style`` (style_dim,) (style transfer). The first frame starts from the rest shape, every
@@ -108,7 +104,7 @@ def tsne(codes: np.ndarray, seed: int = 0) -> np.ndarray:
 
 
 @contextmanager
-def in_style(trainer: Trainer, k: int, source: str):
+def in_style(trainer: ModelDriver, k: int, source: str):
     """Identity k of ``trainer`` in training identity ``source``'s style while inside: yields the source's style
     code (style_dim,); with expression_basis the source's actuation and jaw bases (``Trainer.styled_basis``,
     resampled in canonical space) replace k's own, which come back on leaving."""
@@ -123,7 +119,7 @@ def in_style(trainer: Trainer, k: int, source: str):
 
 
 def cross_identity(trainer: Trainer, trained_on: list[str], identities: dict, truth: dict, rigs: dict,
-                   unseen: Callable[[str], Trainer] | None = None) -> list[dict]:  # fmt: skip
+                   unseen: Callable[[str], ModelDriver] | None = None) -> list[dict]:  # fmt: skip
     """Style-transfer and retargeting errors [mm] of one multi-identity model against the generator's truth.
 
     truth : {"transfer" | "retarget": {target: truth npz dict}} (keys ``sources``, ``face`` (S,T,V,3));
@@ -224,7 +220,7 @@ def evaluate_model(name: str, model_path, meta_path, identities: dict, device="c
         train_w = np.concatenate([identities[n][2]["train_weights"] for n in trained_on])
         out["codes"], out["labels"] = modulation_codes(ev, train_w)
 
-        def unseen(target: str) -> Trainer:
+        def unseen(target: str) -> Inference:
             d, test, w = identities[target]
             data = held_out_frames(d, test, w["test_weights"])
             return Inference(model_path, meta_path, data, device=device, bases_path=bases_path)

@@ -508,7 +508,7 @@ class ModelDriver:
             if not Path(bases_path).is_file():
                 raise InputError(bases_path, f"is missing: a model with basis_components = {J} needs the bases "
                                              "stored with it (bases.npz beside model.pt)")  # fmt: skip
-            stored = load_bases(bases_path, self.style_names, K, K + J)
+            stored = load_bases(bases_path, self.style_names, K, self.basis_rows())
         for p in self.ids:
             if p.basis is None or p.sim is None:
                 continue
@@ -916,11 +916,7 @@ class Inference(ModelDriver):
         self.model = ConstraintGenerator(self.net_config, len(meta["identities"])).to(
             device=self.device, dtype=torch.float32
         )
-        try:
-            self.model.load_state_dict(torch.load(model_path, map_location=self.device, weights_only=True))
-        except Exception as exc:
-            raise InputError(model_path, f"cannot be loaded as the model of {meta_path} ({exc})") from exc
-        self.model.eval()
+        load_weights(self.model, model_path, meta_path)
         self.style_names = list(meta["identities"])
         self.rng = torch.Generator().manual_seed(cfg.seed)
         self.ids = [_Prepared(target, cfg, self.device)]
@@ -982,6 +978,16 @@ def load_bases(path, names: list[str], n_expressions: int, n_rows: int | None = 
             raise InputError(path, f"style {n}: X_{n} (n,3), basis_{n} ({rows},n,c) and jaw_{n} ({K},6) expected")
         out[n] = tuple(torch.as_tensor(a, dtype=torch.float32) for a in (X, B, J))
     return out
+
+
+def load_weights(model: ConstraintGenerator, model_path, meta_path) -> None:
+    """A trained model's weights (model.pt) into ``model``, left in eval mode; InputError naming the file when they
+    are not the weights of the network its sidecar ``meta_path`` describes."""
+    try:
+        model.load_state_dict(torch.load(model_path, map_location=model.style_codes.device, weights_only=True))
+    except Exception as exc:
+        raise InputError(model_path, f"cannot be loaded as the model of {meta_path} ({exc})") from exc
+    model.eval()
 
 
 def load_model_meta(path) -> dict:
