@@ -153,6 +153,7 @@ train_actuation:
   fit_min_stretch: 0.2            # clamp of the principal stretches of A*
   fit_max_stretch: 5.0
   expression_basis: true          # start from the identity's rig: actuation and jaw bases of its expressions (0.279 vs 0.770 mm)
+  kernel_mixing: true             # the basis' mixing weights from a kernel ridge map of each identity's frames (validation 0.2220 vs 0.2588 mm after the regression)
   displacement_scale_mm: 10.0     # displacement variant: output scale [mm]
   checkpoint_every: 50            # steps between checkpoints
   log_every: 10                   # steps between loss lines
@@ -167,6 +168,7 @@ train_actuation:
     grid_features: 8
     expression_heads: false       # K + 1 fields mixed by b (without the basis 0.771 vs 0.877 mm; with it 0.2788 vs 0.2773)
     basis_mixing: true            # MLP mixing weights of the basis (validation 0.2555 vs 0.2582 mm, 1000 fit steps, 600-frame captures)
+    basis_components: 40          # basis rows from the training frames' A* (with kernel_mixing; offline 0.2013 vs 0.2007 mm with 80 on id1)
   simulate:                       # simulator settings while training (SimConfig)
     rtol: 1.0e-5
     adjoint_rtol: 1.0e-5

@@ -513,3 +513,80 @@ def test_basis_components_train_store_and_come_back(identities, tmp_path, caplog
     with caplog.at_level("WARNING", logger="physface.train"):
         other.use_stored_components(tmp_path / "bases.npz")
     assert "not one the model was trained on" in caplog.text and float(other.ids[0].basis[2:].abs().max()) == 0.0
+
+
+def test_kernel_mixing_learns_a_nonlinear_map_and_round_trips(tmp_path):
+    """KernelMixing.fit: on a map with pairwise and saturating terms (what a style does to the weights) the held-out
+    error is far below the linear part's, the choice of width and ridge is made on the held frames only, and the
+    stored arrays give back the same map; basis_weights recovers exact weights of frames built from the rows."""
+    from physface.kernel_mixing import KernelMixing, MixingBlend, basis_weights
+
+    rng = np.random.default_rng(0)
+    T, K, R = 400, 4, 3
+    b = rng.random((T, K))
+    y = np.stack([b[:, 0] + 0.8 * b[:, 1] * b[:, 2], np.tanh(2 * b[:, 3]) - 0.5 * b[:, 0] ** 2,
+                  b[:, 1] - b[:, 2] + 0.6 * b[:, 0] * b[:, 3]], 1)  # fmt: skip
+    hold = np.arange(T) >= T - 50
+    bt, yt = torch.as_tensor(b, dtype=torch.float32), torch.as_tensor(y, dtype=torch.float32)
+    m = KernelMixing.fit(bt[:350], yt[:350], hold[:350])
+    lin = KernelMixing._solve(bt[:350].double(), yt[:350].double(), 1.0, np.inf)
+    new = torch.as_tensor(rng.random((200, K)), dtype=torch.float32)
+    yn = torch.stack([new[:, 0] + 0.8 * new[:, 1] * new[:, 2], torch.tanh(2 * new[:, 3]) - 0.5 * new[:, 0] ** 2,
+                      new[:, 1] - new[:, 2] + 0.6 * new[:, 0] * new[:, 3]], 1)  # fmt: skip
+    e_kernel = float(((m(new) - yn) ** 2).mean())
+    e_lin = float(((lin(new.double()).float() - yn) ** 2).mean())
+    assert e_kernel < 0.1 * e_lin, (e_kernel, e_lin)
+    np.savez(tmp_path / "k.npz", **m.to_arrays("kernel_a_"))
+    back = KernelMixing.from_arrays(np.load(tmp_path / "k.npz"), "kernel_a_")
+    assert torch.allclose(back(new), m(new), atol=1e-5) and back.gamma == m.gamma
+    assert KernelMixing.from_arrays(np.load(tmp_path / "k.npz"), "kernel_b_") is None
+    assert torch.allclose(MixingBlend([(0.25, m), (0.75, m)])(new), m(new), atol=1e-6)
+    # least-squares weights of the rows
+    rows = torch.as_tensor(rng.normal(size=(R, 50, 6)), dtype=torch.float32)
+    w = torch.as_tensor(rng.normal(size=(7, R)), dtype=torch.float32)
+    assert torch.allclose(basis_weights(rows, torch.einsum("tr,rni->tni", w, rows)), w, atol=1e-4)
+
+
+def test_kernel_mixing_trains_stores_and_drives_inference(identities, tmp_path):
+    """kernel_mixing: each identity's mixing is fitted to its training frames (the start is the kernel map, MLP_c's
+    output 0), stored with the bases; a model read back takes it from there (the same actuations), refuses a bases
+    file without it, naming the file, and a transferred style brings its own mixing."""
+    from dataclasses import replace as dc_replace
+
+    from physface.evaluate import in_style
+    from physface.io import InputError
+    from physface.kernel_mixing import KernelMixing
+    from physface.train import save_bases
+
+    ids = [dc_replace(d, sequence=np.repeat([0, 1, 2], 2), expressions=e.expressions)
+           for d, e in zip(identities, _with_expressions(identities))]  # fmt: skip
+    net = dict(width=32, depth=2, code_width=16, style_dim=4, omega0=3.0, basis_mixing=True)
+    cfg = _config(expression_basis=True, kernel_mixing=True, variant="CS", network=net, val_sequences=1, fit_steps=2,
+                  fit_points=64)  # fmt: skip
+    tr = Trainer(ids, cfg)
+    p = tr.ids[0]
+    assert isinstance(p.kernel, KernelMixing) and p.kernel.anchors.shape == (len(p.train_idx), 2)
+    b = p.weights[:3]
+    with torch.no_grad():
+        c = tr.mixing(0, tr.model.code(b, tr.model.style_codes[0].expand(3, -1)), b)
+    assert float((c - p.kernel(b)).abs().max()) < 0.05  # MLP_c starts near 0 over the kernel map
+    with pytest.raises(InputError, match="missing.npz.*kernel_mixing"):
+        ev = Trainer(ids, cfg.for_evaluation())
+        ev.use_stored_components(tmp_path / "missing.npz")
+    save_bases(tmp_path / "plain.npz", tr.style_bases())
+    ev = Trainer(ids, cfg.for_evaluation())
+    assert ev.ids[0].kernel is None
+    with pytest.raises(InputError, match="plain.npz.*no kernel mixing"):
+        ev.use_stored_components(tmp_path / "plain.npz")
+    save_bases(tmp_path / "bases.npz", tr.style_bases(), tr.style_mixings())
+    ev = Trainer(ids, cfg.for_evaluation())
+    ev.model.load_state_dict(tr.model.state_dict())
+    ev.use_stored_components(tmp_path / "bases.npz")
+    with torch.no_grad():
+        A0, A1 = tr.constraints(0, b)[1], ev.constraints(0, b)[1]
+        assert torch.allclose(A0, A1, atol=1e-4)
+        with in_style(ev, 0, "b"):
+            assert torch.allclose(ev.ids[0].kernel(b), ev.ids[1].kernel(b), atol=1e-6)
+        assert ev.ids[0].kernel is not None and torch.allclose(ev.ids[0].kernel(b), p.kernel(b), atol=1e-5)
+    with pytest.raises(ValueError, match="needs expression_basis"):
+        _config(kernel_mixing=True)

@@ -39,7 +39,7 @@ train_actuation:
   fit_points: 256
   val_frames: 2
   val_every: 2
-  network: {style_dim: 4, code_width: 16, width: 32, depth: 2}
+  network: {style_dim: 4, code_width: 16, width: 32, depth: 2, basis_components: 4}
 
 finetune_contact:
   steps: 2

@@ -107,15 +107,16 @@ def tsne(codes: np.ndarray, seed: int = 0) -> np.ndarray:
 def in_style(trainer: ModelDriver, k: int, source: str):
     """Identity k of ``trainer`` in training identity ``source``'s style while inside: yields the source's style
     code (style_dim,); with expression_basis the source's actuation and jaw bases (``Trainer.styled_basis``,
-    resampled in canonical space) replace k's own, which come back on leaving."""
+    resampled in canonical space) and with kernel_mixing its mixing replace k's own, which come back on leaving."""
     p = trainer.ids[k]
-    own = p.basis, p.jaw_basis
+    own = p.basis, p.jaw_basis, p.kernel
     if p.basis is not None:
         p.basis, p.jaw_basis = trainer.styled_basis(k, {source: 1.0})
+        p.kernel = trainer.styled_mixing(k, {source: 1.0}) or p.kernel
     try:
         yield trainer.style_code({source: 1.0}).detach()
     finally:
-        p.basis, p.jaw_basis = own
+        p.basis, p.jaw_basis, p.kernel = own
 
 
 def cross_identity(trainer: Trainer, trained_on: list[str], identities: dict, truth: dict, rigs: dict,

@@ -232,14 +232,13 @@ class ConstraintGenerator(nn.Module):
         """Activation code z (T, 2*code_width) from blendweights (T,K) and style codes (T,style_dim)."""
         return torch.cat([self.expression(b), self.style(style)], dim=-1)
 
-    def mixing_weights(self, z: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-        """The actuation basis' mixing weights (T,K+J): ``[b, 0] + MLP_c(z)`` with basis_mixing (J =
-        basis_components), else b."""
-        if self.mixing is None:
-            return b
-        if self.cfg.basis_components:
-            b = F_.pad(b, (0, self.cfg.basis_components))
-        return b + self.mixing(z)
+    def mixing_weights(self, z: torch.Tensor, b: torch.Tensor, prior: torch.Tensor | None = None) -> torch.Tensor:
+        """The actuation basis' mixing weights (T,K+J): ``prior + MLP_c(z)`` with basis_mixing (J =
+        basis_components), else the prior; the prior is a closed-form map's weights (T,K+J) (kernel_mixing) or by
+        default ``[b, 0]``."""
+        if prior is None:
+            prior = F_.pad(b, (0, self.cfg.basis_components)) if self.cfg.basis_components else b
+        return prior if self.mixing is None else prior + self.mixing(z)
 
     def modulation_code(self, z: torch.Tensor) -> torch.Tensor:
         m = self.modulation(z)

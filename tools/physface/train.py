@@ -131,6 +131,12 @@ class TrainConfig:
     the linear blendshape rig ``sum_k b_k (E_k - E_0)`` the same way. The jaw network N_B likewise adds its output
     to the blend ``sum_k b_k xi_k`` of the expressions' mandible transforms (axis-angle, translation in the jaw
     frame)."""
+    kernel_mixing: bool = False
+    """With expression_basis (physics variants) and the physics-informed start: the basis' mixing weights start from
+    a closed-form map fitted per identity to its training frames, ``c(b) = [1, b] W + sum_t k(b, b_t) alpha_t``
+    (physface.kernel_mixing: ridge plus an RBF kernel ridge on each frame's least-squares weights of the basis
+    against its A*, the kernel width and ridge weight chosen on the training frames' last sequence), instead of
+    c = b; MLP_c adds its output to it. Stored with the bases (bases.npz), which evaluation and inference read."""
     displacement_scale_mm: float = 10.0
     """displacement variant: network output times this is the face displacement [mm]."""
     checkpoint_every: int = 50
@@ -159,6 +165,8 @@ class TrainConfig:
             raise ValueError("val_sequences, patience, fit_val_every >= 0 and val_frames, val_every >= 1 are required")
         if cfg.fit_steps < 0 or cfg.fit_frames < 1 or cfg.fit_points < 1 or cfg.fit_coef_weight < 0:
             raise ValueError("fit_steps >= 0, fit_frames >= 1, fit_points >= 1 and fit_coef_weight >= 0 are required")
+        if cfg.kernel_mixing and not cfg.expression_basis:
+            raise ValueError("kernel_mixing mixes the expression basis: it needs expression_basis")
         if cfg.fit_loss not in ("frobenius", "force"):
             raise ValueError(f"fit_loss must be frobenius or force, got {cfg.fit_loss!r}")
         if not 0 < cfg.fit_min_stretch < 1 < cfg.fit_max_stretch:
@@ -304,6 +312,14 @@ class _Prepared:
             else:  # evaluation, inference, fine-tuning: the model's stored rows replace these (use_stored_components)
                 extra = torch.zeros((J, *self.basis.shape[1:]), dtype=self.basis.dtype, device=device)
             self.basis = torch.cat([self.basis, extra])
+        self.kernel = None  # KernelMixing of the basis rows (kernel_mixing), or a blend of styles' (MixingBlend)
+        if cfg.kernel_mixing and self.basis is not None and self.sim is not None and self.fit_target is not None:
+            from .kernel_mixing import KernelMixing, basis_weights
+
+            seq = np.asarray(data.sequence)[self.train_idx] if data.sequence is not None else None
+            hold = np.zeros(len(self.train_idx), bool) if seq is None else seq == list(dict.fromkeys(seq.tolist()))[-1]
+            self.kernel = KernelMixing.fit(self.weights[torch.as_tensor(self.train_idx, device=device)],
+                                           basis_weights(self.basis, self.fit_target), hold, data.name)  # fmt: skip
         self.contact = self.contact_cache = None
         if cfg.contact is not None and self.sim is not None:
             from .contact import ContactSolver
@@ -407,6 +423,7 @@ class ModelDriver:
     model: ConstraintGenerator
     ids: list
     stored_bases: dict | None = None  # name -> (X, basis, jaw basis) of the training styles, read with a model
+    stored_mixings: dict | None = None  # name -> KernelMixing of the training styles (kernel_mixing), likewise
     style_names: list[str]
 
     # ------------------------------------------------------------------ one identity's frames
@@ -422,7 +439,7 @@ class ModelDriver:
         s = self.model.style_codes[k].expand(len(b), -1) if style is None else style.to(self.device)
         z = self.model.code(b, s)
         m = self.model.modulation_code(z)
-        c = self.model.mixing_weights(z, b)
+        c = self.mixing(k, z, b)
         jaw = jaw_to_identity(self.jaw_transform(k, z, b), p.jaw_frame)
         if p.sim is None:  # displacement variant
             d = self.model.field(p.X, m, b)[..., :3]
@@ -440,6 +457,12 @@ class ModelDriver:
         A = A.reshape(len(b), p.sim.H, 8, 3, 3).double()
         targets = None if p.bones is None else p.bones.targets(jaw.double())
         return A, Ac, jaw, targets
+
+    def mixing(self, k: int, z: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+        """Identity k's basis mixing weights for codes z and blendweights b (T,K): MLP_c's over the identity's
+        kernel mixing (kernel_mixing) or over [b, 0] (ConstraintGenerator.mixing_weights)."""
+        km = self.ids[k].kernel
+        return self.model.mixing_weights(z, b, None if km is None else km(b))
 
     def jaw_transform(self, k: int, z: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
         """N_B's (T,4,4) jaw-frame transform of identity k for codes z and blendweights b (T,K), over the jaw's linear
@@ -494,32 +517,64 @@ class ModelDriver:
         return self.net_config.n_expressions + self.net_config.basis_components
 
     def use_stored_components(self, bases_path) -> None:
-        """With basis_components: every identity's component rows from the model's stored bases (they come from its
-        training frames, which evaluation, inference and fine-tuning do not have): its own where the model was
-        trained on it, resampled in canonical space if its lattice changed since; zeros, with a warning, for an
-        identity the model was not trained on (drive it in a training style: styled_basis brings that style's)."""
+        """With basis_components and kernel_mixing: every identity's component rows and kernel mixing from the
+        model's stored bases (they come from its training frames, which evaluation, inference and fine-tuning do
+        not have): its own where the model was trained on it, the rows resampled in canonical space if its lattice
+        changed since; zero rows and the mixing [b, 0], with a warning, for an identity the model was not trained on
+        (drive it in a training style: styled_basis and styled_mixing bring that style's)."""
         from pathlib import Path
 
         K, J = self.net_config.n_expressions, self.net_config.basis_components
-        if not J or all(p.basis is None or p.sim is None for p in self.ids):
+        kernel = self.cfg.kernel_mixing
+        if not (J or kernel) or all(p.basis is None or p.sim is None for p in self.ids):
             return
+        if (self.stored_bases is None or (kernel and self.stored_mixings is None)) and not Path(bases_path).is_file():
+            what = " and ".join(([f"basis_components = {J}"] if J else []) + (["kernel_mixing"] if kernel else []))
+            raise InputError(bases_path, f"is missing: a model with {what} needs the bases stored with it (bases.npz "
+                                         "beside model.pt)")  # fmt: skip
         stored = self.stored_bases
         if stored is None:
-            if not Path(bases_path).is_file():
-                raise InputError(bases_path, f"is missing: a model with basis_components = {J} needs the bases "
-                                             "stored with it (bases.npz beside model.pt)")  # fmt: skip
             stored = load_bases(bases_path, self.style_names, K, self.basis_rows())
+        if kernel and self.stored_mixings is None:
+            self.stored_mixings = load_mixings(bases_path, self.style_names)
         for p in self.ids:
             if p.basis is None or p.sim is None:
                 continue
             if p.data.name not in stored:
-                log.warning("identity %s is not one the model was trained on: its basis has no components of its "
-                            "own (zero); drive it in a training identity's style", p.data.name)  # fmt: skip
+                log.warning("identity %s is not one the model was trained on: its basis has no components or kernel "
+                            "mixing of its own; drive it in a training identity's style", p.data.name)  # fmt: skip
+                continue
+            if kernel:
+                p.kernel = self.stored_mixings[p.data.name].to(p.basis.device)
+            if not J:
                 continue
             X, B, _ = stored[p.data.name]
             X, B = X.to(p.X), B[K:].to(p.basis)
             same = X.shape == p.X.shape and bool(torch.allclose(X, p.X, atol=1e-3))
             p.basis[K:] = B if same else resample_basis(X, B, p.X).to(p.basis)
+
+    def style_mixings(self) -> dict:
+        """name -> KernelMixing of every training style with one (kernel_mixing): the training identities' own, or
+        those stored with the model."""
+        from .kernel_mixing import KernelMixing
+
+        if self.stored_mixings is not None:
+            return self.stored_mixings
+        return {p.data.name: p.kernel for p in self.ids if isinstance(p.kernel, KernelMixing)}
+
+    def styled_mixing(self, k: int, blend: dict[str, float]):
+        """Identity k's basis mixing in a (blended) training style (the companion of styled_basis): the blend of
+        the styles' kernel mixings (MixingBlend), or None for a model without kernel_mixing."""
+        from .kernel_mixing import MixingBlend
+
+        if not self.cfg.kernel_mixing or self.ids[k].basis is None:
+            return None
+        mixings = self.style_mixings()
+        missing = sorted(n for n in blend if n not in mixings)
+        if missing:
+            raise InputError(None, f"no kernel mixing of style(s) {missing} (the model's: {sorted(mixings)})")
+        dev = self.ids[k].basis.device
+        return MixingBlend([(w, mixings[n].to(dev)) for n, w in blend.items()])
 
     def style_bases(self) -> dict:
         """name -> (canonical query points (n,3), actuation basis (K,n,6), jaw basis (K,6)) of every training style
@@ -586,7 +641,7 @@ class Trainer(ModelDriver):
         self.ids = [_Prepared(d, cfg, self.device) for d in identities]
         if net.grid_resolution:
             self.model.actuation.set_grid_box(torch.cat([p.X for p in self.ids]))
-        self.stored_bases = None
+        self.stored_bases = self.stored_mixings = None
         self.style_names = [d.name for d in identities]
         self.step = 0
         self.history: list[dict] = []
@@ -619,7 +674,7 @@ class Trainer(ModelDriver):
             rest = torch.eye(3, device=Ac.device)
             if p.basis is not None:  # the regularizer (Eq. 5) acts on N_A's part, not on the mixed basis
                 b = p.weights[frames]
-                c = self.model.mixing_weights(self.model.code(b, self.model.style_codes[k].expand(len(b), -1)), b)
+                c = self.mixing(k, self.model.code(b, self.model.style_codes[k].expand(len(b), -1)), b)
                 rest = rest + sym_from6(torch.einsum("tk,kni->tni", c.to(p.basis.dtype), p.basis[:, idx]))
             out["actuation"] = (Ac[:, idx] - rest).flatten(2).norm(dim=-1).mean()
         else:
@@ -699,7 +754,7 @@ class Trainer(ModelDriver):
             loc = torch.randint(0, len(p.train_idx), (min(cfg.fit_frames, len(p.train_idx)),), generator=self.rng)
             b = p.weights[torch.as_tensor(p.train_idx)[loc]]
             z = self.model.code(b, self.model.style_codes[k].expand(len(b), -1))
-            m, c = self.model.modulation_code(z), self.model.mixing_weights(z, b)
+            m, c = self.model.modulation_code(z), self.mixing(k, z, b)
             if cfg.fit_loss == "force":
                 value, surrogate = self._force_residual(k, loc, m, b, c)
             else:
@@ -920,7 +975,7 @@ class Inference(ModelDriver):
         self.style_names = list(meta["identities"])
         self.rng = torch.Generator().manual_seed(cfg.seed)
         self.ids = [_Prepared(target, cfg, self.device)]
-        self.stored_bases = None
+        self.stored_bases = self.stored_mixings = None
         if self.ids[0].basis is not None:
             bases_path = Path(model_path).with_name("bases.npz") if bases_path is None else Path(bases_path)
             if bases_path.is_file():
@@ -946,12 +1001,16 @@ def resample_basis(X: torch.Tensor, B: torch.Tensor, Y: torch.Tensor, neighbours
     return (B.float()[:, torch.as_tensor(i, device=B.device)] * wt[None, :, :, None]).sum(2)
 
 
-def save_bases(path, bases: dict) -> None:
+def save_bases(path, bases: dict, mixings: dict | None = None) -> None:
     """The training styles' actuation bases (Trainer.style_bases) as an npz: names (S,), X_<name> (n,3) float32,
-    basis_<name> (K,n,6) float16, jaw_<name> (K,6) float32 (style transfer and blending at inference)."""
+    basis_<name> (K,n,6) float16, jaw_<name> (K,6) float32 (style transfer and blending at inference); with
+    kernel_mixing their maps (Trainer.style_mixings) as kernel_<name>_anchors (T,K), _lin (K+1,R), _alpha (T,R)
+    float32 and _gamma."""
     from .io import save_npz
 
     arrays = {"names": np.array(sorted(bases))}
+    for name, m in (mixings or {}).items():
+        arrays.update(m.to_arrays(f"kernel_{name}_"))
     for name, (X, B, J) in bases.items():
         arrays[f"X_{name}"] = X.detach().cpu().numpy().astype(np.float32)
         arrays[f"basis_{name}"] = B.detach().cpu().numpy().astype(np.float16)
@@ -977,6 +1036,21 @@ def load_bases(path, names: list[str], n_expressions: int, n_rows: int | None = 
                 or B.shape[:2] != (rows, len(X)) or J.shape != (K, 6):  # fmt: skip
             raise InputError(path, f"style {n}: X_{n} (n,3), basis_{n} ({rows},n,c) and jaw_{n} ({K},6) expected")
         out[n] = tuple(torch.as_tensor(a, dtype=torch.float32) for a in (X, B, J))
+    return out
+
+
+def load_mixings(path, names: list[str]) -> dict:
+    """The kernel mixings of :func:`save_bases`: name -> KernelMixing for each of ``names``; InputError naming the
+    file where one is missing."""
+    from .io import load_npz
+    from .kernel_mixing import KernelMixing
+
+    d = load_npz(path, required=("names",))
+    out = {n: KernelMixing.from_arrays(d, f"kernel_{n}_") for n in names}
+    missing = sorted(n for n, m in out.items() if m is None)
+    if missing:
+        raise InputError(path, f"holds no kernel mixing of style(s) {missing}: the model was trained with "
+                               "kernel_mixing (retrain it, or write its bases again)")  # fmt: skip
     return out
 
 
@@ -1116,6 +1190,10 @@ def run_training(data: list[IdentityData], cfg: TrainConfig, device, out_model, 
     if init_model is not None and cfg.fit_steps and cfg.switches["physics"]:
         raise InputError(None, f"fit_steps = {cfg.fit_steps}: a training from a trained model (--init-model) "
                                "starts end to end; set fit_steps to 0")  # fmt: skip
+    if cfg.kernel_mixing and cfg.switches["physics"] and init_model is None and not cfg.fit_steps:
+        raise InputError(None, "kernel_mixing is fitted to the training frames' inverted actuations: it needs "
+                               "the physics-informed start (fit_steps > 0, with fit-lattice's output) or "
+                               "--init-model")  # fmt: skip
     trainer = Trainer(data, cfg, device=device)
     if init_model is not None:
         meta = load_model_meta(init_meta)
@@ -1201,7 +1279,7 @@ def run_training(data: list[IdentityData], cfg: TrainConfig, device, out_model, 
             with atomic_path(out_curve, suffix=".png") as tmp:
                 plot_training_curve(trainer.history, tmp, title=f"{cfg.variant}")
         if out_bases is not None:
-            save_bases(out_bases, trainer.style_bases())
+            save_bases(out_bases, trainer.style_bases(), trainer.style_mixings())
     return trainer
 
 

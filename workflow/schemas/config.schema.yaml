@@ -798,6 +798,10 @@ properties:
         description: Start the model from the identity's linear rig - the actuation is its actuation basis (A*_k - I inverted from the lattice fitted to each static expression, in the network's frame) mixed by the blendweights plus N_A's output, and the jaw N_B's output plus the blend of the expressions' mandible transforms; the displacement variant adds its output to the linear blendshape rig. Needs every identity's expressions.npz.
         type: boolean
         default: false
+      kernel_mixing:
+        description: With expression_basis (physics variants) and fit_steps > 0 - the basis' mixing weights start from a closed-form map fitted per identity to its training frames, c(b) = [1, b] W + sum_t k(b, b_t) alpha_t (ridge plus an RBF kernel ridge on each frame's least-squares weights of the basis against its A*; width and ridge weight chosen on the training frames' last sequence) instead of c = b; MLP_c adds its output. Stored with the bases (bases.npz).
+        type: boolean
+        default: false
       displacement_scale_mm:
         description: Displacement variant only, network output times this is the face displacement [mm].
         type: number

@@ -146,8 +146,9 @@ def command(model, model_meta, model_bases, identity, hexmesh, embedding, meta, 
             raise click.BadParameter(str(exc), param_hint="--osteotomy-scale") from exc
     try:
         code = inf.style_code(blend)
-        if inf.ids[0].basis is not None:  # the (blended) style's actuation and jaw bases
+        if inf.ids[0].basis is not None:  # the (blended) style's actuation and jaw bases, and its mixing
             inf.ids[0].basis, inf.ids[0].jaw_basis = inf.styled_basis(0, blend)
+            inf.ids[0].kernel = inf.styled_mixing(0, blend) or inf.ids[0].kernel
     except ValueError as exc:
         raise click.BadParameter(str(exc), param_hint="--style") from exc
     para = None
