@@ -5,13 +5,15 @@
 Per identity: its actuation basis (the K static expressions' inverted actuations) plus the J principal components
 of what they miss in the training frames' A* (physface.train.frame_components), each training frame's weights on
 these K + J rows (least squares), and a map from the blendweights to the weights: ``[1, b] W`` (ridge) plus an RBF
-kernel ridge on its residual, fitted on the training frames but their last sequence (which chooses the kernel
-width and ridge weight), refitted on all; scored on the validation frames (10, the training capture's last
+kernel ridge on its residual (physface.kernel_mixing.KernelMixing.fit: the training frames' last sequence chooses
+the kernel width and ridge weight by the mixed actuations' error, then it is refitted on all), and the linear
+part alone; scored on the validation frames (10, the training capture's last
 sequence) by the simulated face with the tracked mandible. The test split is not read.
 """
 
 from __future__ import annotations
 
+import logging
 import sys
 import time
 from pathlib import Path
@@ -20,8 +22,8 @@ import numpy as np
 import torch
 from actuation_mixing import features
 from actuation_pca import face_error
-from actuation_regress import krr_fit, krr_predict
 from actuation_rig import CONFIG, WEIGHTS, each_identity
+from physface.kernel_mixing import KernelMixing
 from physface.train import actuation_targets, frame_components
 
 
@@ -45,17 +47,10 @@ def main(run: Path, J: int, names: list[str]) -> None:
         seq = np.asarray(d.sequence)[p.train_idx]
         hold = torch.as_tensor(seq == list(dict.fromkeys(seq.tolist()))[-1])
         out = [f"{name} J={J}: span oracle {face_error(tr, sel, torch.einsum('tr,rni->tni', Yv, rows)):.4f}"]
-        best = None
-        for gam in (0.05, 0.1, 0.2, 0.4):
-            for lam in (3e-3, 1e-2, 3e-2):
-                W = krr_fit(b_tr[~hold.numpy()], Y[~hold], gam, lam)
-                e = float(((krr_predict(W, b_tr[hold.numpy()]) - Y[hold]) ** 2).mean())
-                if best is None or e < best[0]:
-                    best = (e, gam, lam)
-        _, gam, lam = best
-        c = krr_predict(krr_fit(b_tr, Y, gam, lam), b_val)
+        km = KernelMixing.fit(torch.as_tensor(b_tr), Y, hold.numpy(), name, metric=G)
+        c = km(torch.as_tensor(b_val))
         e = face_error(tr, sel, torch.einsum("tr,rni->tni", c, rows))
-        out.append(f"kernel (gamma {gam:g}, lam {lam:g}) {e:.4f}")
+        out.append(f"kernel (physface.kernel_mixing, gamma {km.gamma:g}) {e:.4f}")
         P = torch.as_tensor(features(b_tr, "linear"))
         W = torch.linalg.solve(P.T @ P + 0.1 * torch.eye(P.shape[1], dtype=P.dtype), P.T @ Y)
         c = torch.as_tensor(features(b_val, "linear")) @ W
@@ -64,4 +59,6 @@ def main(run: Path, J: int, names: list[str]) -> None:
 
 
 if __name__ == "__main__":
+    logging.basicConfig(level=logging.WARNING, format="%(message)s")
+    logging.getLogger("physface.kernel_mixing").setLevel(logging.INFO)
     main(Path(sys.argv[1]), int(sys.argv[2]), sys.argv[3:] or ["id0", "id1", "id2", "id3", "id4", "id5"])

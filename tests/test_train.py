@@ -526,16 +526,19 @@ def test_kernel_mixing_learns_a_nonlinear_map_and_round_trips(tmp_path):
     b = rng.random((T, K))
     y = np.stack([b[:, 0] + 0.8 * b[:, 1] * b[:, 2], np.tanh(2 * b[:, 3]) - 0.5 * b[:, 0] ** 2,
                   b[:, 1] - b[:, 2] + 0.6 * b[:, 0] * b[:, 3]], 1)  # fmt: skip
-    hold = np.arange(T) >= T - 50
     bt, yt = torch.as_tensor(b, dtype=torch.float32), torch.as_tensor(y, dtype=torch.float32)
-    m = KernelMixing.fit(bt[:350], yt[:350], hold[:350])
-    lin = KernelMixing._solve(bt[:350].double(), yt[:350].double(), 1.0, np.inf)
+    m = KernelMixing.fit(bt[:350], yt[:350], np.arange(350) >= 300)
+    lin = KernelMixing._solve(bt[:350].double(), yt[:350].double(), None, 0.1, np.inf)
     new = torch.as_tensor(rng.random((200, K)), dtype=torch.float32)
     yn = torch.stack([new[:, 0] + 0.8 * new[:, 1] * new[:, 2], torch.tanh(2 * new[:, 3]) - 0.5 * new[:, 0] ** 2,
                       new[:, 1] - new[:, 2] + 0.6 * new[:, 0] * new[:, 3]], 1)  # fmt: skip
     e_kernel = float(((m(new) - yn) ** 2).mean())
     e_lin = float(((lin(new.double()).float() - yn) ** 2).mean())
     assert e_kernel < 0.1 * e_lin, (e_kernel, e_lin)
+    # with too few frames beside the held sequence (or none held) the map is the rig c = [b, 0], exactly
+    rig = KernelMixing.fit(bt[:9], yt[:9], np.arange(9) >= 4)  # 4 frames beside the held ones, K + 1 = 5 weights
+    assert torch.equal(rig(new), new[:, :R])
+    assert torch.equal(KernelMixing.fit(bt, yt, np.zeros(T, bool))(new), new[:, :R])
     np.savez(tmp_path / "k.npz", **m.to_arrays("kernel_a_"))
     back = KernelMixing.from_arrays(np.load(tmp_path / "k.npz"), "kernel_a_")
     assert torch.allclose(back(new), m(new), atol=1e-5) and back.gamma == m.gamma

@@ -5,13 +5,16 @@ by weights c(b). With ``train_actuation.kernel_mixing`` those weights start from
 training frames: each frame's least-squares weights ``y_t`` of the basis against its inverted actuation A*_t,
 regressed on the frame's blendweights ``b_t`` as
 
-    c(b) = [1, b] W + sum_t k(b, b_t) alpha_t,        k(b, b') = exp(-gamma |b - b'|^2)
+    c(b) = [b, 0] + [1, b] W + sum_t k(b, b_t) alpha_t,        k(b, b') = exp(-gamma |b - b'|^2)
 
-(a ridge-regularized linear part, and an RBF kernel ridge on its residual); gamma and the kernel's ridge weight
-are chosen on the last sequence of the training frames (never the validation or test split), then the map is
-refitted on every training frame. The network's MLP_c adds its output to it (basis_mixing). The style nonlinearity
-of a performance (which expressions are active together, how each saturates) is what a linear blend misses and
-what a few hundred frames of one identity teach a kernel map better than a network shared by every identity.
+(the actuation rig ``[b, 0]``, a ridge-regularized linear correction, and an RBF kernel ridge on what is left; both
+shrink towards the rig, so little data gives the rig back); gamma and the kernel's ridge weight are chosen on the
+last sequence of the training frames (never the validation or test split), with the rig alone and its linear
+correction alone among the candidates, then the map is refitted on every training frame. Without such a sequence
+(or with fewer other frames than weights) the map is the rig. The network's MLP_c adds its output to it
+(basis_mixing). The style nonlinearity of a performance (which expressions are active together, how each
+saturates) is what a linear blend misses and what a few hundred frames of one identity teach a kernel map better
+than a network shared by every identity.
 """
 
 from __future__ import annotations
@@ -23,16 +26,17 @@ import torch
 
 log = logging.getLogger(__name__)
 
-GAMMAS = (0.05, 0.1, 0.2, 0.4)
+GAMMAS = (0.05, 0.1, 0.2, 0.4, 0.8, 1.6)
 """Kernel widths tried [per squared blendweight distance summed over the K weights]."""
-RIDGES = (3e-3, 1e-2, 3e-2)
+RIDGES = (3e-3, 1e-2, 3e-2, 0.1, 0.3)
 """Ridge weights of the kernel part tried."""
 LINEAR_RIDGE = 0.1
 """Ridge weight of the linear part (on its blendweight columns; the constant is not penalized)."""
 
 
 class KernelMixing:
-    """c(b) = [1, b] W + k(b, anchors) alpha: anchors (T,K), W (K+1,R), alpha (T,R) float32 tensors, gamma."""
+    """c(b) = [1, b] W + k(b, anchors) alpha: anchors (T,K), W (K+1,R) (the rig [b, 0] included), alpha (T,R)
+    float32 tensors, gamma."""
 
     def __init__(self, anchors: torch.Tensor, lin: torch.Tensor, alpha: torch.Tensor, gamma: float):
         self.anchors, self.lin, self.alpha, self.gamma = anchors, lin, alpha, float(gamma)
@@ -65,40 +69,56 @@ class KernelMixing:
                      for n in ("anchors", "lin", "alpha")), float(d[f"{prefix}gamma"]))  # fmt: skip
 
     @classmethod
-    def fit(cls, b: torch.Tensor, y: torch.Tensor, hold: np.ndarray, name: str = "") -> KernelMixing:
+    def fit(cls, b: torch.Tensor, y: torch.Tensor, hold: np.ndarray, name: str = "",
+            metric: torch.Tensor | None = None) -> KernelMixing:  # fmt: skip
         """The map of training frames' blendweights b (T,K) to their basis weights y (T,R); ``hold`` (T,) bool
         marks the frames that choose gamma and the ridge weight (fitted on the rest), after which it is refitted
-        on all of them. Without held frames the middle of each grid is used."""
+        on all of them. The choice minimizes the held frames' error ``e^T M e`` in the metric M (R,R) (the basis
+        rows' Gram matrix: the error of the mixed actuations; default the identity), reported relative to
+        ``y^T M y``. Without held frames the middle of each grid is used."""
         b64, y64 = b.double().cpu(), y.double().cpu()
+        M = torch.eye(y.shape[1], dtype=torch.float64) if metric is None else metric.double().cpu()
         hold = torch.as_tensor(np.asarray(hold, bool))
-        choice = (GAMMAS[len(GAMMAS) // 2], RIDGES[len(RIDGES) // 2])
-        held = "no held-out frames: the middle of the grid"
+        rig = (None, np.inf, np.inf)  # (gamma, linear ridge, kernel ridge): the rig alone
+        choice, held = rig, "no held-out sequence with enough frames beside it: the rig alone"
         if hold.any() and int((~hold).sum()) > b.shape[1] + 1:
 
-            def score(gamma, lam):
-                return float(((cls._solve(b64[~hold], y64[~hold], gamma, lam)(b64[hold]) - y64[hold]) ** 2).mean())
+            def sq(e):
+                return float(torch.einsum("ti,ij,tj->", e, M, e))
 
-            scores = {(g, lam): score(g, lam) for g in GAMMAS for lam in RIDGES}
+            ref = max(sq(y64[hold]), 1e-300)
+            candidates = [rig, (None, LINEAR_RIDGE, np.inf)]
+            candidates += [(g, LINEAR_RIDGE, lam) for g in GAMMAS for lam in RIDGES]
+            scores = {c: sq(cls._solve(b64[~hold], y64[~hold], *c)(b64[hold]) - y64[hold]) / ref for c in candidates}
             choice = min(scores, key=scores.get)
-            held = f"held-out weight error {scores[choice]:.4g} (the linear part alone {score(1.0, np.inf):.4g})"
+            held = (f"held-out relative actuation error {scores[choice]:.4g} (the rig {scores[rig]:.4g}, with its "
+                    f"linear correction {scores[candidates[1]]:.4g})")
         m = cls._solve(b64, y64, *choice)
-        log.info("identity %s: kernel mixing of %d basis rows on %d frames, gamma %g, ridge %g; %s", name,
-                 y.shape[1], len(b), choice[0], choice[1], held)  # fmt: skip
+        what = "the rig" if choice[1] == np.inf else "a linear correction" if choice[2] == np.inf else \
+            f"gamma {choice[0]:g}, ridge {choice[2]:g}"  # fmt: skip
+        log.info("identity %s: kernel mixing of %d basis rows on %d frames: %s; %s", name, y.shape[1], len(b), what,
+                 held)  # fmt: skip
         return KernelMixing(m.anchors.float(), m.lin.float(), m.alpha.float(), m.gamma).to(b.device)
 
     @staticmethod
-    def _solve(b: torch.Tensor, y: torch.Tensor, gamma: float, lam: float) -> KernelMixing:
-        """Float64 fit; lam = inf: the linear part alone."""
-        P = torch.cat([torch.ones(len(b), 1, dtype=b.dtype), b], 1)
-        reg = LINEAR_RIDGE * torch.eye(P.shape[1], dtype=b.dtype)
-        reg[0, 0] = 0.0
-        lin = torch.linalg.solve(P.T @ P + reg, P.T @ y)
-        if np.isinf(lam):
-            alpha = torch.zeros_like(y)
-        else:
+    def _solve(b: torch.Tensor, y: torch.Tensor, gamma: float | None, linear_ridge: float,
+               ridge: float) -> KernelMixing:  # fmt: skip
+        """Float64 fit of y (T,R) on b (T,K) over the rig [b, 0]; ridge weights inf: that part is 0."""
+        T, K = b.shape
+        P = torch.cat([torch.ones(T, 1, dtype=b.dtype), b], 1)
+        lin = torch.zeros((K + 1, y.shape[1]), dtype=b.dtype)
+        lin[1:, :K] = torch.eye(K, dtype=b.dtype)[:, : y.shape[1]]
+        r = y - P @ lin
+        if not np.isinf(linear_ridge):
+            reg = linear_ridge * torch.eye(K + 1, dtype=b.dtype)
+            reg[0, 0] = 0.0
+            W = torch.linalg.solve(P.T @ P + reg, P.T @ r)
+            lin, r = lin + W, r - P @ W
+        alpha = torch.zeros_like(y)
+        if not np.isinf(ridge):
             k = torch.exp(-gamma * torch.cdist(b, b).square())
-            alpha = torch.linalg.solve(k + lam * torch.eye(len(b), dtype=b.dtype), y - P @ lin)
-        return KernelMixing(b, lin, alpha, gamma)
+            alpha = torch.linalg.solve(k + ridge * torch.eye(T, dtype=b.dtype), r)
+        return KernelMixing(b, lin, alpha, 0.0 if gamma is None else gamma)
 
 
 class MixingBlend:
@@ -111,6 +131,15 @@ class MixingBlend:
         return sum(w * m(b) for w, m in self.parts)
 
 
+def basis_gram(basis: torch.Tensor) -> torch.Tensor:
+    """The Gram matrix (R,R) float64 of the basis rows (R,n,6) in the Frobenius norm of the 3x3 actuations."""
+    from .train import SYM6_WEIGHTS
+
+    w = torch.tensor(SYM6_WEIGHTS, dtype=torch.float64, device=basis.device).sqrt()
+    B = (basis.double() * w).reshape(len(basis), -1)
+    return B @ B.T
+
+
 def basis_weights(basis: torch.Tensor, targets: torch.Tensor, chunk: int = 64) -> torch.Tensor:
     """Each frame's least-squares weights (T,R) float32 of the basis rows (R,n,6) against its inverted actuation
     ``targets`` (T,n,6), in the Frobenius norm of the 3x3 actuations."""
@@ -118,7 +147,7 @@ def basis_weights(basis: torch.Tensor, targets: torch.Tensor, chunk: int = 64) -
 
     w = torch.tensor(SYM6_WEIGHTS, dtype=torch.float64, device=basis.device).sqrt()
     B = (basis.double() * w).reshape(len(basis), -1)
-    G = B @ B.T
+    G = basis_gram(basis)
     G = G + 1e-9 * G.diagonal().mean() * torch.eye(len(G), dtype=G.dtype, device=G.device)
     out = []
     for s in range(0, len(targets), chunk):

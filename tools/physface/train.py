@@ -314,12 +314,13 @@ class _Prepared:
             self.basis = torch.cat([self.basis, extra])
         self.kernel = None  # KernelMixing of the basis rows (kernel_mixing), or a blend of styles' (MixingBlend)
         if cfg.kernel_mixing and self.basis is not None and self.sim is not None and self.fit_target is not None:
-            from .kernel_mixing import KernelMixing, basis_weights
+            from .kernel_mixing import KernelMixing, basis_gram, basis_weights
 
             seq = np.asarray(data.sequence)[self.train_idx] if data.sequence is not None else None
             hold = np.zeros(len(self.train_idx), bool) if seq is None else seq == list(dict.fromkeys(seq.tolist()))[-1]
             self.kernel = KernelMixing.fit(self.weights[torch.as_tensor(self.train_idx, device=device)],
-                                           basis_weights(self.basis, self.fit_target), hold, data.name)  # fmt: skip
+                                           basis_weights(self.basis, self.fit_target), hold, data.name,
+                                           metric=basis_gram(self.basis))  # fmt: skip
         self.contact = self.contact_cache = None
         if cfg.contact is not None and self.sim is not None:
             from .contact import ContactSolver
