@@ -190,7 +190,14 @@ def test_training_logs_and_a_rerun_has_nothing_to_do(run):
     bases = np.load(folder / "bases.npz")
     assert sorted(bases["names"].tolist()) == ["id0", "id1", "id2"]
     B, X = bases["basis_id0"], bases["X_id0"]
-    assert B.shape == (20, len(X), 6) and 0.01 < np.abs(B).max() < 5 and bases["jaw_id0"].shape == (20, 6)
+    # K = 20 expressions + network.basis_components 4 rows
+    assert B.shape == (24, len(X), 6) and 0.01 < np.abs(B).max() < 5 and bases["jaw_id0"].shape == (20, 6)
+    # kernel_mixing: the map of each style, here the rig c = [b, 0] (20 training frames, 10 of them held, are too
+    # few beside the held ones for 21 weights)
+    assert bases["kernel_id0_anchors"].shape == (20, 20) and bases["kernel_id0_alpha"].shape == (20, 24)
+    lin = bases["kernel_id0_lin"]
+    assert lin.shape == (21, 24) and np.array_equal(lin[1:, :20], np.eye(20)) and not lin[0].any()
+    assert not lin[1:, 20:].any() and not bases["kernel_id0_alpha"].any()
     fit = json.loads((run / "results/id0/fit_lattice/report.json").read_text())
     assert fit["n_frames"] == 30 and 0 < fit["face_error_mm"] < 1.0
     proc = subprocess.run([SNAKEMAKE, "--snakefile", str(ROOT / "Snakefile"), "--configfile",

@@ -550,7 +550,7 @@ def test_kernel_mixing_learns_a_nonlinear_map_and_round_trips(tmp_path):
     assert torch.allclose(basis_weights(rows, torch.einsum("tr,rni->tni", w, rows)), w, atol=1e-4)
 
 
-def test_kernel_mixing_trains_stores_and_drives_inference(identities, tmp_path):
+def test_kernel_mixing_trains_stores_and_drives_inference(tmp_path):
     """kernel_mixing: each identity's mixing is fitted to its training frames (the start is the kernel map, MLP_c's
     output 0), stored with the bases; a model read back takes it from there (the same actuations), refuses a bases
     file without it, naming the file, and a transferred style brings its own mixing."""
@@ -561,8 +561,11 @@ def test_kernel_mixing_trains_stores_and_drives_inference(identities, tmp_path):
     from physface.kernel_mixing import KernelMixing
     from physface.train import save_bases
 
-    ids = [dc_replace(d, sequence=np.repeat([0, 1, 2], 2), expressions=e.expressions)
-           for d, e in zip(identities, _with_expressions(identities))]  # fmt: skip
+    # 4 sequences of 6 frames: the last validates, the one before chooses the kernel; A = expm(sum b_k S_k) is not
+    # linear in b, so the fitted map is not the rig
+    many = [_identity("a", (8.0, 6.0, 6.0), 24, 0), _identity("b", (10.0, 6.0, 6.0), 24, 1)]
+    ids = [dc_replace(d, sequence=np.repeat([0, 1, 2, 3], 6), expressions=e.expressions)
+           for d, e in zip(many, _with_expressions(many))]  # fmt: skip
     net = dict(width=32, depth=2, code_width=16, style_dim=4, omega0=3.0, basis_mixing=True)
     cfg = _config(expression_basis=True, kernel_mixing=True, variant="CS", network=net, val_sequences=1, fit_steps=2,
                   fit_points=64)  # fmt: skip
@@ -570,6 +573,9 @@ def test_kernel_mixing_trains_stores_and_drives_inference(identities, tmp_path):
     p = tr.ids[0]
     assert isinstance(p.kernel, KernelMixing) and p.kernel.anchors.shape == (len(p.train_idx), 2)
     b = p.weights[:3]
+    for q in tr.ids:  # chosen on the held sequence: not the rig c = b
+        assert float((q.kernel(b) - b).abs().max()) > 1e-4
+    assert float((tr.ids[1].kernel(b) - p.kernel(b)).abs().max()) > 1e-4
     with torch.no_grad():
         c = tr.mixing(0, tr.model.code(b, tr.model.style_codes[0].expand(3, -1)), b)
     assert float((c - p.kernel(b)).abs().max()) < 0.05  # MLP_c starts near 0 over the kernel map
