@@ -153,7 +153,7 @@ train_actuation:
   fit_min_stretch: 0.2            # clamp of the principal stretches of A*
   fit_max_stretch: 5.0
   expression_basis: true          # start from the identity's rig: actuation and jaw bases of its expressions (0.279 vs 0.770 mm)
-  kernel_mixing: true             # the basis' mixing weights from a kernel ridge map of each identity's frames (validation 0.2220 vs 0.2588 mm after the regression)
+  kernel_mixing: true             # the basis' mixing weights from a kernel ridge map of each identity's frames (validation 0.2205 vs 0.2555 mm; test 0.725x the rig vs 0.862x)
   displacement_scale_mm: 10.0     # displacement variant: output scale [mm]
   checkpoint_every: 50            # steps between checkpoints
   log_every: 10                   # steps between loss lines

@@ -1,0 +1,89 @@
+"""What bounds any model fed the projected blendweights: the generator's own physics driven by learned activations.
+
+    python bench/style_floor.py RUN_DIR [id1 id3 ...]
+
+Per synthetic identity, on its training capture (the last sequence held out: the training's validation frames;
+the test split is not read): the truth's channels (16 muscle activations, jaw angle and protrusion, truth/train.npz)
+as a map of the blendweights, in channel space (held-out squared error of a ridge map of the true and of the
+projected weights; of an RBF kernel ridge, its width and ridge weight chosen on the sequence before; of 2 x 64 and
+2 x 256 MLPs with early stopping), then in mm: 10 validation frames (evenly strided, as the training validates)
+solved with the generator's own lattice, muscles and solver (``physface.synth``) from the true channels, from the
+ridge and kernel maps of the projected weights, and from the truth's style map applied to the projected weights;
+mean per-vertex distance to the capture and to the clean truth.
+"""
+
+from __future__ import annotations
+
+import sys
+import warnings
+
+import numpy as np
+import torch
+import yaml
+from physface.synth import physics as ph
+from physface.synth.generate import SynthConfig, identity_physics
+from sklearn.kernel_ridge import KernelRidge
+from sklearn.linear_model import Ridge
+from sklearn.neural_network import MLPRegressor
+
+SCALE = np.r_[np.ones(16), 3.0, 1.0 / 3.0]  # activations, jaw angle [rad] x 3, protrusion [mm] / 3
+
+
+def main(run: str, names: list[str]) -> None:
+    warnings.filterwarnings("ignore")
+    torch.set_num_threads(1)
+    cfg = SynthConfig.from_dict(yaml.safe_load(open(f"{run}/config.yaml"))["synth"])
+    for name in names:
+        identity_floor(run, cfg, name)
+
+
+def identity_floor(run: str, cfg: SynthConfig, name: str) -> None:
+    r = f"{run}/results/{name}"
+    t, w = np.load(f"{r}/truth/train.npz"), np.load(f"{r}/project_blendshapes/weights.npz")
+    face = np.load(f"{r}/capture/train.npz")["face"]
+    seq = t["sequence"]
+    last = seq == seq[-1]
+    before = seq == seq[~last][-1]
+    y = np.concatenate([t["activations"], t["jaw_angle"][:, None], t["jaw_protrusion"][:, None]], 1) * SCALE
+    bt, bp = t["blendweights"], w["train_weights"]
+
+    def mse(m, b):
+        return float(((m.predict(b[last]) - y[last]) ** 2).mean())
+
+    fit = ~last & ~before
+    krr = min(((KernelRidge(kernel="rbf", gamma=g / 20, alpha=a).fit(bp[fit], y[fit]), g, a)
+               for g in (0.5, 1, 2, 4) for a in (1e-3, 1e-2, 1e-1)),
+              key=lambda m: float(((m[0].predict(bp[before]) - y[before]) ** 2).mean()))  # fmt: skip
+    krr = KernelRidge(kernel="rbf", gamma=krr[1] / 20, alpha=krr[2]).fit(bp[~last], y[~last])
+    ridge_p = Ridge(alpha=0.1).fit(bp[~last], y[~last])
+    channel = {"ridge(true b)": mse(Ridge(alpha=0.1).fit(bt[~last], y[~last]), bt),
+               "ridge(projected b)": mse(ridge_p, bp), "kernel(projected b)": mse(krr, bp)}  # fmt: skip
+    for h in (64, 256):
+        mlp = MLPRegressor(hidden_layer_sizes=(h, h), alpha=1e-4, max_iter=3000, early_stopping=True,
+                           random_state=0).fit(bp[~last], y[~last])  # fmt: skip
+        channel[f"mlp{h}(projected b)"] = mse(mlp, bp)
+    print(f"{name}: held-out channel error " + ", ".join(f"{k} {v:.5f}" for k, v in channel.items()), flush=True)
+
+    idx = np.flatnonzero(last)
+    sel = idx[np.unique(np.linspace(0, len(idx) - 1, 10).round().astype(int))]
+    phys = identity_physics(cfg, name)
+    style = ph.StyleParams.from_arrays(np.load(f"{r}/truth/style.npz"))
+
+    def err(ch):
+        ch = ch / SCALE
+        jaw = ph.jaw_transforms(phys.frame, np.maximum(ch[:, 16], 0), ch[:, 17])
+        f, _ = phys.solve(np.maximum(ch[:, :16], 0), jaw)
+        clean = t["face_clean"][sel]
+        return np.linalg.norm(f - face[sel], axis=-1).mean(), np.linalg.norm(f - clean, axis=-1).mean()
+
+    a, ang, pro = style(bp[sel])
+    runs = {"true channels": y[sel], "ridge(projected b)": ridge_p.predict(bp[sel]),
+            "kernel(projected b)": krr.predict(bp[sel]),
+            "style(projected b)": np.c_[a, ang, pro] * SCALE}  # fmt: skip
+    print(f"{name}: face error (capture / clean truth, mm) "
+          + ", ".join(f"{k} {e[0]:.4f} / {e[1]:.4f}" for k, e in ((k, err(v)) for k, v in runs.items())),
+          flush=True)  # fmt: skip
+
+
+if __name__ == "__main__":
+    main(sys.argv[1], sys.argv[2:] or ["id1", "id3"])
