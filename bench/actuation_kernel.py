@@ -22,26 +22,20 @@ import numpy as np
 import torch
 from actuation_mixing import features
 from actuation_pca import face_error
-from actuation_rig import CONFIG, WEIGHTS, each_identity
-from physface.kernel_mixing import KernelMixing
+from actuation_rig import CONFIG, each_identity
+from physface.kernel_mixing import KernelMixing, basis_weights
 from physface.train import actuation_targets, frame_components
 
 
 def main(run: Path, J: int, names: list[str]) -> None:
-    cfg, wts = CONFIG, WEIGHTS
+    cfg = CONFIG
     for name, t0, d, tr, p, sel in each_identity(run, names):
         T_tr = actuation_targets(d.hexmesh, d.lattice_fit[p.train_idx], p.R, cfg)[0].double()
         T_val = actuation_targets(d.hexmesh, d.lattice_fit[sel], p.R, cfg)[0].double()
         basis = p.basis.double()
         rows = torch.cat([basis, frame_components(basis.float(), T_tr.float(), J, name)[0].double()]) if J else basis
-        Bw = (rows * wts).reshape(len(rows), -1)
-        G = Bw @ Bw.T
-        G = G + 1e-9 * G.diagonal().mean() * torch.eye(len(G), dtype=G.dtype)
-
-        def weights_of(t, G=G, Bw=Bw):
-            return torch.linalg.solve(G, Bw @ (t * wts).reshape(len(t), -1).T).T  # (T, K+J)
-
-        Y, Yv = weights_of(T_tr), weights_of(T_val)
+        (Y, G), (Yv, _) = basis_weights(rows, T_tr), basis_weights(rows, T_val)
+        Y, Yv = Y.double(), Yv.double()
         b_all = p.weights.double().numpy()
         b_tr, b_val = b_all[p.train_idx], b_all[sel]
         seq = np.asarray(d.sequence)[p.train_idx]

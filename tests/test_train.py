@@ -520,6 +520,7 @@ def test_kernel_mixing_learns_a_nonlinear_map_and_round_trips(tmp_path):
     error is far below the linear part's, the choice of width and ridge is made on the held frames only, and the
     stored arrays give back the same map; basis_weights recovers exact weights of frames built from the rows."""
     from physface.kernel_mixing import KernelMixing, MixingBlend, basis_weights
+    from physface.train import SYM6_WEIGHTS
 
     rng = np.random.default_rng(0)
     T, K, R = 400, 4, 3
@@ -547,7 +548,10 @@ def test_kernel_mixing_learns_a_nonlinear_map_and_round_trips(tmp_path):
     # least-squares weights of the rows
     rows = torch.as_tensor(rng.normal(size=(R, 50, 6)), dtype=torch.float32)
     w = torch.as_tensor(rng.normal(size=(7, R)), dtype=torch.float32)
-    assert torch.allclose(basis_weights(rows, torch.einsum("tr,rni->tni", w, rows)), w, atol=1e-4)
+    y, gram = basis_weights(rows, torch.einsum("tr,rni->tni", w, rows))
+    assert torch.allclose(y, w, atol=1e-4)
+    flat = (rows.double() * torch.tensor(SYM6_WEIGHTS, dtype=torch.float64).sqrt()).reshape(R, -1)
+    assert torch.allclose(gram, flat @ flat.T)
 
 
 def test_kernel_mixing_trains_stores_and_drives_inference(tmp_path):

@@ -41,10 +41,6 @@ class KernelMixing:
     def __init__(self, anchors: torch.Tensor, lin: torch.Tensor, alpha: torch.Tensor, gamma: float):
         self.anchors, self.lin, self.alpha, self.gamma = anchors, lin, alpha, float(gamma)
 
-    @property
-    def rows(self) -> int:
-        return self.alpha.shape[1]
-
     def __call__(self, b: torch.Tensor) -> torch.Tensor:
         """Mixing weights (T,R) of blendweights b (T,K)."""
         A = self.anchors.to(b)
@@ -131,26 +127,18 @@ class MixingBlend:
         return sum(w * m(b) for w, m in self.parts)
 
 
-def basis_gram(basis: torch.Tensor) -> torch.Tensor:
-    """The Gram matrix (R,R) float64 of the basis rows (R,n,6) in the Frobenius norm of the 3x3 actuations."""
-    from .train import SYM6_WEIGHTS
-
-    w = torch.tensor(SYM6_WEIGHTS, dtype=torch.float64, device=basis.device).sqrt()
-    B = (basis.double() * w).reshape(len(basis), -1)
-    return B @ B.T
-
-
-def basis_weights(basis: torch.Tensor, targets: torch.Tensor, chunk: int = 64) -> torch.Tensor:
+def basis_weights(basis: torch.Tensor, targets: torch.Tensor, chunk: int = 64) -> tuple[torch.Tensor, torch.Tensor]:
     """Each frame's least-squares weights (T,R) float32 of the basis rows (R,n,6) against its inverted actuation
-    ``targets`` (T,n,6), in the Frobenius norm of the 3x3 actuations."""
+    ``targets`` (T,n,6), in the Frobenius norm of the 3x3 actuations, and the rows' Gram matrix (R,R) float64 in
+    that norm (the metric of KernelMixing.fit)."""
     from .train import SYM6_WEIGHTS
 
     w = torch.tensor(SYM6_WEIGHTS, dtype=torch.float64, device=basis.device).sqrt()
     B = (basis.double() * w).reshape(len(basis), -1)
-    G = basis_gram(basis)
-    G = G + 1e-9 * G.diagonal().mean() * torch.eye(len(G), dtype=G.dtype, device=G.device)
+    gram = B @ B.T
+    G = gram + 1e-9 * gram.diagonal().mean() * torch.eye(len(gram), dtype=gram.dtype, device=gram.device)
     out = []
     for s in range(0, len(targets), chunk):
         t = (targets[s : s + chunk].to(basis.device).double() * w).reshape(len(targets[s : s + chunk]), -1)
         out.append(torch.linalg.solve(G, B @ t.T).T)
-    return torch.cat(out).to(torch.float32)
+    return torch.cat(out).to(torch.float32), gram

@@ -133,10 +133,12 @@ class TrainConfig:
     frame)."""
     kernel_mixing: bool = False
     """With expression_basis (physics variants) and the physics-informed start: the basis' mixing weights start from
-    a closed-form map fitted per identity to its training frames, ``c(b) = [1, b] W + sum_t k(b, b_t) alpha_t``
-    (physface.kernel_mixing: ridge plus an RBF kernel ridge on each frame's least-squares weights of the basis
-    against its A*, the kernel width and ridge weight chosen on the training frames' last sequence), instead of
-    c = b; MLP_c adds its output to it. Stored with the bases (bases.npz), which evaluation and inference read."""
+    a closed-form map fitted per identity to its training frames, ``c(b) = [b, 0] + [1, b] W + sum_t k(b, b_t)
+    alpha_t`` (physface.kernel_mixing: a ridge correction of the actuation rig ``[b, 0]`` plus an RBF kernel ridge on
+    what is left, fitted to each frame's least-squares weights of the basis against its A*; the kernel width and
+    ridge weight, or the rig alone, chosen on the training frames' last sequence; the rig where that sequence leaves
+    too few frames beside it), instead of ``[b, 0]``; MLP_c adds its output to it. Stored with the bases
+    (bases.npz), which evaluation and inference read."""
     displacement_scale_mm: float = 10.0
     """displacement variant: network output times this is the face displacement [mm]."""
     checkpoint_every: int = 50
@@ -314,13 +316,13 @@ class _Prepared:
             self.basis = torch.cat([self.basis, extra])
         self.kernel = None  # KernelMixing of the basis rows (kernel_mixing), or a blend of styles' (MixingBlend)
         if cfg.kernel_mixing and self.basis is not None and self.sim is not None and self.fit_target is not None:
-            from .kernel_mixing import KernelMixing, basis_gram, basis_weights
+            from .kernel_mixing import KernelMixing, basis_weights
 
             seq = np.asarray(data.sequence)[self.train_idx] if data.sequence is not None else None
             hold = np.zeros(len(self.train_idx), bool) if seq is None else seq == list(dict.fromkeys(seq.tolist()))[-1]
-            self.kernel = KernelMixing.fit(self.weights[torch.as_tensor(self.train_idx, device=device)],
-                                           basis_weights(self.basis, self.fit_target), hold, data.name,
-                                           metric=basis_gram(self.basis))  # fmt: skip
+            y, gram = basis_weights(self.basis, self.fit_target)
+            self.kernel = KernelMixing.fit(self.weights[torch.as_tensor(self.train_idx, device=device)], y, hold,
+                                           data.name, metric=gram)  # fmt: skip
         self.contact = self.contact_cache = None
         if cfg.contact is not None and self.sim is not None:
             from .contact import ContactSolver

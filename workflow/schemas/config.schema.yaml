@@ -799,7 +799,7 @@ properties:
         type: boolean
         default: false
       kernel_mixing:
-        description: With expression_basis (physics variants) and fit_steps > 0 - the basis' mixing weights start from a closed-form map fitted per identity to its training frames, c(b) = [1, b] W + sum_t k(b, b_t) alpha_t (ridge plus an RBF kernel ridge on each frame's least-squares weights of the basis against its A*; width and ridge weight chosen on the training frames' last sequence) instead of c = b; MLP_c adds its output. Stored with the bases (bases.npz).
+        description: With expression_basis (physics variants) and fit_steps > 0 - the basis' mixing weights start from a closed-form map fitted per identity to its training frames, c(b) = [b, 0] + [1, b] W + sum_t k(b, b_t) alpha_t (a ridge correction of the actuation rig [b, 0] plus an RBF kernel ridge on what is left, fitted to each frame's least-squares weights of the basis against its A*; width and ridge weight, or the rig alone, chosen on the training frames' last sequence; the rig where that sequence leaves too few frames beside it) instead of [b, 0]; MLP_c adds its output. Stored with the bases (bases.npz).
         type: boolean
         default: false
       displacement_scale_mm:
