@@ -91,6 +91,27 @@ def test_a_checkpoint_of_other_settings_is_not_resumed(identities, tmp_path):
     assert again.step == 2 and len(again.history) == 2
 
 
+def test_a_checkpoint_of_other_code_is_not_resumed(identities, tmp_path, monkeypatch, caplog):
+    import physface.train as tr
+
+    def run():
+        out = [tmp_path / f"m.{ext}" for ext in ("pt", "json", "log.json")]
+        caplog.clear()
+        with caplog.at_level("INFO", logger="physface.train"):
+            model = tr.run_training(identities, _config(steps=2, checkpoint_every=1), "cpu", *out,
+                                    checkpoint=tmp_path / "ckpt.pt")  # fmt: skip
+        return model, caplog.text
+
+    assert tr.code_digest() == tr.code_digest() and len(tr.code_digest()) == 32
+    assert "resumed" not in run()[1]
+    assert "resumed from" in run()[1]  # the same code resumes the finished run
+    monkeypatch.setattr(tr, "code_digest", lambda: "changed")
+    again, text = run()  # other package source: starts afresh
+    assert "other settings, inputs or code; starting afresh" in text and "resumed from" not in text
+    assert again.step == 2
+    assert '"code": "changed"' in torch.load(tmp_path / "ckpt.pt", weights_only=True)["fingerprint"]
+
+
 @pytest.mark.parametrize("variant", ["N", "CS", "CSL", "CSW", "displacement"])
 def test_variants_train_a_few_steps(identities, variant):
     tr = Trainer(identities, _config(variant=variant, steps=2))

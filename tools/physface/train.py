@@ -880,7 +880,8 @@ class Trainer(ModelDriver):
         skip = ("steps", "checkpoint_every", "log_every")
         cfg = {k: v for k, v in asdict(self.cfg).items() if k not in skip}
         return json.dumps({"config": cfg, "identities": [p.data.name for p in self.ids],
-                           "inputs": [content_digest(p.data) for p in self.ids], "init": self.init_digest},
+                           "inputs": [content_digest(p.data) for p in self.ids], "init": self.init_digest,
+                           "code": code_digest()},
                           sort_keys=True, default=str)  # fmt: skip
 
     def state(self) -> dict:
@@ -1088,6 +1089,20 @@ class TrainingDiverged(RuntimeError):
     """The validation error turned non-finite or blew up; the message names the step."""
 
 
+def code_digest() -> str:
+    """A digest of the package's source: a checkpoint written by other code is not resumed (its model may not
+    mean the same), so a changed model's rerun starts afresh instead of writing the old model again."""
+    import hashlib
+    from pathlib import Path
+
+    h = hashlib.blake2b(digest_size=16)
+    root = Path(__file__).resolve().parent
+    for f in sorted(root.rglob("*.py")):
+        h.update(f.relative_to(root).as_posix().encode())
+        h.update(f.read_bytes())
+    return h.hexdigest()
+
+
 def content_digest(data: IdentityData) -> str:
     """A digest of everything an identity brings to training (arrays, embedding, mapping weights)."""
     import hashlib
@@ -1219,7 +1234,7 @@ def run_training(data: list[IdentityData], cfg: TrainConfig, device, out_model, 
             problem = f"is not a readable checkpoint ({type(exc).__name__}); delete it to start afresh"
             raise InputError(ckpt, problem) from exc
         if st.get("fingerprint") != trainer.fingerprint():
-            log.warning("%s was written by a run with other settings or inputs; starting afresh", ckpt)
+            log.warning("%s was written by a run with other settings, inputs or code; starting afresh", ckpt)
         else:
             trainer.load_state(st)
             if partial.is_file():
