@@ -62,7 +62,7 @@ def whole_surface_hits(anim: Path) -> int:
 @click.option("--frames", default=30, show_default=True)
 @click.option("--out", required=True, type=click.Path(file_okay=False))
 @click.option("--task", "tasks", multiple=True, type=click.Choice(sorted(TASKS)), help="Tasks [default: all].")
-@click.option("--preconditioner", "preconditioners", multiple=True, type=click.Choice(["auto", "contact", "elastic"]),
+@click.option("--preconditioner", "preconditioners", multiple=True, type=click.Choice(["contact", "elastic"]),
               help="contact.preconditioner values to compare [default: the config's].")
 def main(root, identities, bands, model, frames, out, physface_exe, tasks, preconditioners):
     exe = physface_exe or PHYSFACE

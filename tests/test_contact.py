@@ -232,3 +232,31 @@ def test_triangles_intersecting_at_rest_are_found_and_left_out_of_the_proxy():
     W, tri, used = lip_proxy(sp.eye(9, format="csr"), F, np.ones(9, bool), None, V)
     np.testing.assert_array_equal(used, [6, 7, 8])
     assert len(tri) == 1
+
+
+def test_the_contact_preconditioner_is_the_inverse_of_elastic_plus_contact_matrix():
+    """The Woodbury form over K's factorization (few vertices in contact) and the sparse factorization (many)
+    both apply M^-1 with M = K (x) I3 + (Wc (x) I3)^T HB (Wc (x) I3), here with a random PSD HB on a few proxy
+    vertices; the columns kept for one contact set serve the next."""
+    import scipy.sparse as sp
+
+    sim, A, W, faces = _pushing_blocks()
+    solver = ContactSolver(sim, W, faces, ContactConfig(dhat_mm=0.1, friction=0.5))
+    rng = np.random.default_rng(0)
+    K3 = sp.kron(sim.K_ff_scipy, sp.identity(3)).toarray()
+    Wf3 = sp.kron(solver.Wc[:, solver.free], sp.identity(3)).toarray()
+    Vc = solver.Wc.shape[0]
+    for verts in ([1, 4, 9], [4, 9, 12, 13]):
+        idx = (3 * np.asarray(verts)[:, None] + np.arange(3)).ravel()
+        B = rng.normal(size=(len(idx), len(idx)))
+        HB = np.zeros((3 * Vc, 3 * Vc))
+        HB[np.ix_(idx, idx)] = 1e3 * (B @ B.T)
+        M = K3 + Wf3.T @ HB @ Wf3
+        r = rng.normal(size=(len(solver.free), 3))
+        want = np.linalg.solve(M, r.ravel()).reshape(r.shape)
+        got = solver._contact_preconditioner(sp.csr_matrix(HB))(r)
+        assert np.abs(got - want).max() < 1e-9 * np.abs(want).max()
+        assert np.abs(solver._factored_preconditioner(sp.csr_matrix(HB))(r) - want).max() < 1e-9 * np.abs(want).max()
+        # the elastic part alone would be far off: the contact term matters here
+        assert np.abs(np.linalg.solve(K3, r.ravel()).reshape(r.shape) - want).max() > 1e-3 * np.abs(want).max()
+    assert solver._green.shape[1] == 5  # columns of the 5 distinct vertices, each solved once

@@ -55,19 +55,19 @@ class ContactConfig:
     skin just outside the mask and the mouth's lining behind the lips, which the lips reach when the jaw closes,
     are in the barrier too; None: the whole face surface. Measured on the default press example: at 10 mm 13 of
     30 frames still intersect (the lining 10-12 mm from the mask), at 20 mm none."""
-    preconditioner: str = "auto"
-    """Of the conjugate gradients of each Newton direction: ``contact`` factors the elastic matrix plus the
-    barrier's and friction's (PSD-projected) Hessian on the proxy each iteration with contacts, so the stiff
-    contact terms are in it; ``elastic`` reuses the simulator's factorization alone (no factorization per
-    iteration, more CG and Newton iterations against stiff contacts); ``auto``: contact with friction, else
-    elastic. Measured on the default press example with friction 0.5: 5.75 s per frame (18.6 Newton iterations)
-    against 6.62 (26.5); without friction 2.01 against 1.86 s (7.0 against 15.7 iterations)."""
+    preconditioner: str = "contact"
+    """Of the conjugate gradients of each Newton direction: ``contact`` applies the inverse of the elastic matrix
+    plus the barrier's and friction's (PSD-projected) Hessian on the proxy, so the stiff contact terms are in it
+    (a low-rank update of the simulator's factorization while few vertices touch, else a factorization per
+    iteration); ``elastic`` the simulator's factorization alone (more CG and Newton iterations against stiff
+    contacts). Measured on the default press example (id1, 30 frames, beside two training jobs): 1.17 s per frame
+    (7.3 Newton iterations) against 2.44 (14.1); with friction 0.5, 3.83 s (18.4) against 11.0 (27.4)."""
 
     @classmethod
     def from_dict(cls, d: dict | None) -> ContactConfig:
         cfg = build_config(cls, d, "contact")
-        if cfg.preconditioner not in ("auto", "contact", "elastic"):
-            raise ValueError(f"preconditioner must be auto, contact or elastic, got {cfg.preconditioner!r}")
+        if cfg.preconditioner not in ("contact", "elastic"):
+            raise ValueError(f"preconditioner must be contact or elastic, got {cfg.preconditioner!r}")
         if not cfg.dhat_mm > 0 or not cfg.max_step_mm > 0 or cfg.max_iter < 1:
             raise ValueError("dhat_mm and max_step_mm must be positive and max_iter >= 1")
         if cfg.band_mm is not None and not cfg.band_mm >= 0:
@@ -413,9 +413,51 @@ class ContactSolver:
         out[self.free] = lam
         return out, {"iterations": its, "residual": rel, "converged": bool(rel <= rtol)}
 
+    #: active proxy vertices above which the preconditioner factors M itself instead of its low-rank update
+    WOODBURY_MAX_VERTICES = 600
+
     def _contact_preconditioner(self, HB: sp.spmatrix):
-        """r (n_free,3) -> M^-1 r with M = K (x) I3 + (Wc (x) I3)^T HB (Wc (x) I3) on the free DOFs, factored
-        (the elastic matrix and the contact's PSD-projected Hessian; M lacks only H's projection term)."""
+        """r (n_free,3) -> M^-1 r with M = K (x) I3 + (Wc (x) I3)^T HB (Wc (x) I3) on the free DOFs, exactly (the
+        elastic matrix and the contact's PSD-projected Hessian; M lacks only H's projection term).
+
+        HB touches only the proxy vertices in contact (a of them), so M is K (x) I3 updated by rank 3a. With few of
+        them (up to WOODBURY_MAX_VERTICES) it is applied by the Woodbury identity over the simulator's factorization
+        of K, ``M^-1 = K3^-1 - K3^-1 Wa^T (I + Ha Ga)^-1 Ha Wa K3^-1`` with ``Ga = (Wa K^-1 Wa^T) (x) I3``, whose
+        columns are solved once per proxy vertex and kept; a dense (3a,3a) LU per iteration instead of a sparse
+        factorization of the (3 n_free) system. Beyond that, M is factored."""
+        from scipy.linalg import lu_factor, lu_solve
+
+        sim = self.sim
+        HB = sp.csr_matrix(HB)
+        rows = np.flatnonzero(np.diff(HB.indptr))
+        act = np.unique(rows // 3)
+        if len(act) > self.WOODBURY_MAX_VERTICES:
+            return self._factored_preconditioner(HB)
+        if not hasattr(self, "_green_index"):
+            self._Wf = sp.csr_matrix(self.Wc[:, self.free])
+            self._green_index = np.full(self.Wc.shape[0], -1)
+            self._green = np.zeros((self.Wc.shape[0], 0))  # columns Wf K^-1 Wf[v]^T of the proxy vertices v so far
+        new = act[self._green_index[act] < 0]
+        if len(new):
+            rhs = torch.as_tensor(self._Wf[new].T.toarray(), device=sim.device)
+            cols = self._Wf @ sim.factor.solve(rhs).cpu().numpy()
+            self._green_index[new] = self._green.shape[1] + np.arange(len(new))
+            self._green = np.hstack([self._green, cols])
+        idx3 = (3 * act[:, None] + np.arange(3)).ravel()
+        Ha = HB[idx3][:, idx3].toarray()
+        Ga = np.kron(self._green[act][:, self._green_index[act]], np.eye(3))
+        lu = lu_factor(np.eye(len(idx3)) + Ha @ Ga)
+        Wa = self._Wf[act]
+
+        def apply(r: np.ndarray) -> np.ndarray:
+            z0 = sim._solve(torch.as_tensor(r, device=sim.device)[None])[0].cpu().numpy()
+            y = lu_solve(lu, Ha @ (Wa @ z0).ravel()).reshape(-1, 3)
+            return z0 - sim._solve(torch.as_tensor(Wa.T @ y, device=sim.device)[None])[0].cpu().numpy()
+
+        return apply
+
+    def _factored_preconditioner(self, HB: sp.csr_matrix):
+        """The contact preconditioner by a sparse factorization of M (many vertices in contact)."""
         from .linsolve import Factor
 
         sim = self.sim
@@ -423,7 +465,7 @@ class ContactSolver:
             I3 = sp.identity(3, format="csr")
             self._K3 = sp.kron(sim.K_ff_scipy, I3, format="csc")
             self._Wf3 = sp.kron(self.Wc[:, self.free], I3, format="csr")
-        M = (self._K3 + (self._Wf3.T @ sp.csr_matrix(HB) @ self._Wf3)).tocsc()
+        M = (self._K3 + (self._Wf3.T @ HB @ self._Wf3)).tocsc()
         f = Factor(M, device=sim.device)
 
         def apply(r: np.ndarray) -> np.ndarray:
@@ -476,11 +518,9 @@ class ContactSolver:
         return d, max_iter, rel
 
     def _newton_direction(self, eq: Equilibrium, HB: sp.spmatrix, g: np.ndarray, forcing: float) -> np.ndarray:
-        """Truncated PCG on (K - Delta + Wc^T HB Wc) d = -g (free DOFs, (n_free,3)); the contact-aware factorization
-        as preconditioner where contacts are active (config.preconditioner), else K^-1."""
+        """Truncated PCG on (K - Delta + Wc^T HB Wc) d = -g (free DOFs, (n_free,3)); the contact-aware
+        preconditioner where contacts are active (config.preconditioner), else K^-1."""
         pre = self.config.preconditioner
-        if pre == "auto":
-            pre = "contact" if self.config.friction > 0 else "elastic"
         Minv = self._contact_preconditioner(HB) if HB.nnz and pre == "contact" else None
         return self._pcg(eq, HB, -g, forcing, self.config.cg_max_iter, Minv)[0]
 

@@ -923,7 +923,7 @@ properties:
           friction: {description: "Lip friction coefficient mu (0 - frictionless).", type: number, minimum: 0, default: 0.0}
           friction_eps_mm: {description: "Sliding below this displacement per frame counts as sticking [mm].", type: number, exclusiveMinimum: 0, default: 1.0e-3}
           band_mm: {description: "Collision proxy - the lip mask grown by this distance on the rest face [mm] (the skin and mouth lining the lips can reach); null - the whole face surface.", type: [number, "null"], minimum: 0, default: 20.0}
-          preconditioner: {description: "CG preconditioner of the Newton directions - contact (the elastic matrix plus the contact Hessian, factored per iteration with contacts), elastic (the simulator's factorization alone), auto (contact with friction, else elastic).", enum: [auto, contact, elastic], default: auto}
+          preconditioner: {description: "CG preconditioner of the Newton directions - contact (the inverse of the elastic matrix plus the contact Hessian: a low-rank update of the simulator's factorization while few vertices touch, else factored per iteration), elastic (the simulator's factorization alone).", enum: [contact, elastic], default: contact}
       paralysis_strength:
         description: Blend of the actuation towards identity inside the paralysis region (1 = fully paralysed).
         type: number
