@@ -30,6 +30,9 @@ infer:
   contact:                        # a whole head moves several mm per frame: the 1 mm step cap of the synthetic faces
     max_step_mm: 5.0              # left ict0's friction frame 0 at 5.5e-4 after 100 iterations; 5 mm converged it
     max_iter: 200                 # in 37 (frame 1 in 15)
+    band_mm: null                 # the whole face: the FaceKit's mouth socket folds 18-49 mm behind the lip mask when the
+                                  # jaw closes (ict2's friction example: 18 of 20 frames intersecting with a 20 mm band,
+                                  # 0 of 6 with the whole face)
 
 experiments:
   variants: [CSWL]
