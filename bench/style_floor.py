@@ -1,6 +1,7 @@
 """What bounds any model fed the projected blendweights: the generator's own physics driven by learned activations.
 
     python bench/style_floor.py RUN_DIR [id1 id3 ...]
+    python bench/style_floor.py RUN_DIR --transfer id0:id1 [id1:id0 ...]
 
 Per synthetic identity, on its training capture (the last sequence held out: the training's validation frames;
 the test split is not read): the truth's channels (16 muscle activations, jaw angle and protrusion, truth/train.npz)
@@ -10,6 +11,13 @@ projected weights; of an RBF kernel ridge, its width and ridge weight chosen on 
 solved with the generator's own lattice, muscles and solver (``physface.synth``) from the true channels, from the
 ridge and kernel maps of the projected weights, and from the truth's style map applied to the projected weights;
 mean per-vertex distance to the capture and to the clean truth.
+
+``--transfer TARGET:SOURCE``: the same bound for style transfer. The truth is the target's geometry driven by the
+source's style map of the target's true test blendweights; a model gets the target's projected test blendweights
+(shaped by the target's own style) and the source's learned style. Solved with the target's physics on the pair
+frames (truth/transfer.npz): the source's true style of the projected weights, the source's kernel map (fitted to
+the source's training frames, as above) of them, and the target's own kernel map (the own-style baseline); mean
+per-vertex distance to the transfer truth.
 """
 
 from __future__ import annotations
@@ -33,8 +41,55 @@ def main(run: str, names: list[str]) -> None:
     warnings.filterwarnings("ignore")
     torch.set_num_threads(1)
     cfg = SynthConfig.from_dict(yaml.safe_load(open(f"{run}/config.yaml"))["synth"])
+    if names and names[0] == "--transfer":
+        for pair in names[1:]:
+            transfer_floor(run, cfg, *pair.split(":"))
+        return
     for name in names:
         identity_floor(run, cfg, name)
+
+
+def kernel_map(run: str, name: str):
+    """An identity's kernel ridge from its projected training blendweights to its true channels (width and ridge
+    weight chosen on the sequence before the last, then refitted on all but the last sequence)."""
+    r = f"{run}/results/{name}"
+    t, w = np.load(f"{r}/truth/train.npz"), np.load(f"{r}/project_blendshapes/weights.npz")
+    seq = t["sequence"]
+    last = seq == seq[-1]
+    before = seq == seq[~last][-1]
+    y = np.concatenate([t["activations"], t["jaw_angle"][:, None], t["jaw_protrusion"][:, None]], 1) * SCALE
+    bp, fit = w["train_weights"], ~last & ~before
+    best = min(((g, a) for g in (0.5, 1, 2, 4) for a in (1e-3, 1e-2, 1e-1)),
+               key=lambda ga: float(((KernelRidge(kernel="rbf", gamma=ga[0] / 20, alpha=ga[1]).fit(bp[fit], y[fit])
+                                      .predict(bp[before]) - y[before]) ** 2).mean()))  # fmt: skip
+    return KernelRidge(kernel="rbf", gamma=best[0] / 20, alpha=best[1]).fit(bp[~last], y[~last])
+
+
+def transfer_floor(run: str, cfg: SynthConfig, target: str, source: str) -> None:
+    r = f"{run}/results/{target}"
+    tr = np.load(f"{r}/truth/transfer.npz")
+    n = list(tr["sources"].astype(str)).index(source)
+    gt, bt = tr["face"][n], tr["blendweights"][n]
+    T = len(gt)
+    bp = np.load(f"{r}/project_blendshapes/weights.npz")["test_weights"][:T]
+    phys = identity_physics(cfg, target)
+    style_s = ph.StyleParams.from_arrays(np.load(f"{run}/results/{source}/truth/style.npz"))
+
+    def err(ch):
+        ch = ch / SCALE
+        jaw = ph.jaw_transforms(phys.frame, np.maximum(ch[:, 16], 0), ch[:, 17])
+        f, _ = phys.solve(np.maximum(ch[:, :16], 0), jaw)
+        return float(np.linalg.norm(f - gt, axis=-1).mean())
+
+    def styled(st, b):
+        a, ang, pro = st(b)
+        return np.c_[a, ang, pro] * SCALE
+
+    runs = {"source style(true b)": styled(style_s, bt), "source style(projected b)": styled(style_s, bp),
+            "source kernel(projected b)": kernel_map(run, source).predict(bp),
+            "own kernel(projected b) (own-style baseline)": kernel_map(run, target).predict(bp)}  # fmt: skip
+    print(f"transfer {target} <- {source} ({T} frames): error against the truth (mm) "
+          + ", ".join(f"{k} {err(v):.4f}" for k, v in runs.items()), flush=True)  # fmt: skip
 
 
 def identity_floor(run: str, cfg: SynthConfig, name: str) -> None:
