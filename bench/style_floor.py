@@ -85,7 +85,18 @@ def transfer_floor(run: str, cfg: SynthConfig, target: str, source: str) -> None
         a, ang, pro = st(b)
         return np.c_[a, ang, pro] * SCALE
 
+    # an oracle no model has: the target's true weights recovered from its projected ones by a kernel ridge fitted
+    # to the target's training truth (is what the transfer needs still in the projected weights?)
+    tt = np.load(f"{r}/truth/train.npz")
+    bp_train, bt_train = np.load(f"{r}/project_blendshapes/weights.npz")["train_weights"], tt["blendweights"]
+    last = tt["sequence"] == tt["sequence"][-1]
+    best = min(((g, a) for g in (0.25, 0.5, 1, 2, 4) for a in (1e-3, 1e-2, 1e-1)),
+               key=lambda ga: float(((KernelRidge(kernel="rbf", gamma=ga[0] / 20, alpha=ga[1])
+                                      .fit(bp_train[~last], bt_train[~last]).predict(bp_train[last])
+                                      - bt_train[last]) ** 2).mean()))  # fmt: skip
+    b_rec = KernelRidge(kernel="rbf", gamma=best[0] / 20, alpha=best[1]).fit(bp_train, bt_train).predict(bp)
     runs = {"source style(true b)": styled(style_s, bt), "source style(projected b)": styled(style_s, bp),
+            "source style(true b recovered, oracle)": styled(style_s, np.clip(b_rec, 0, None)),
             "source kernel(projected b)": kernel_map(run, source).predict(bp),
             "own kernel(projected b) (own-style baseline)": kernel_map(run, target).predict(bp)}  # fmt: skip
     print(f"transfer {target} <- {source} ({T} frames): error against the truth (mm) "
