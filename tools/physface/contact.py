@@ -432,6 +432,7 @@ class ContactSolver:
         rows = np.flatnonzero(np.diff(HB.indptr))
         act = np.unique(rows // 3)
         if len(act) > self.WOODBURY_MAX_VERTICES:
+            log.debug("contact: %d proxy vertices touch; the preconditioner is factored", len(act))
             return self._factored_preconditioner(HB)
         if not hasattr(self, "_green_index"):
             self._Wf = sp.csr_matrix(self.Wc[:, self.free])
