@@ -226,6 +226,7 @@ class ContactSolver:
         Kd = sim.K_ff_scipy.diagonal()
         self.average_stiffness = float(Kd.mean())  # plays IPC's "average mass" in the quasi-static setting
         self.free = sim.free.cpu().numpy()
+        self._Wf = sp.csr_matrix(self.Wc[:, self.free])  # the proxy's weights on the free nodes
 
     # ------------------------------------------------------------------ proxy helpers
     def proxy(self, x: np.ndarray) -> np.ndarray:
@@ -435,7 +436,6 @@ class ContactSolver:
             log.debug("contact: %d proxy vertices touch; the preconditioner is factored", len(act))
             return self._factored_preconditioner(HB)
         if not hasattr(self, "_green_index"):
-            self._Wf = sp.csr_matrix(self.Wc[:, self.free])
             self._green_index = np.full(self.Wc.shape[0], -1)
             self._green = np.zeros((self.Wc.shape[0], 0))  # columns Wf K^-1 Wf[v]^T of the proxy vertices v so far
         new = act[self._green_index[act] < 0]
@@ -465,7 +465,7 @@ class ContactSolver:
         if not hasattr(self, "_K3"):
             I3 = sp.identity(3, format="csr")
             self._K3 = sp.kron(sim.K_ff_scipy, I3, format="csc")
-            self._Wf3 = sp.kron(self.Wc[:, self.free], I3, format="csr")
+            self._Wf3 = sp.kron(self._Wf, I3, format="csr")
         M = (self._K3 + (self._Wf3.T @ HB @ self._Wf3)).tocsc()
         f = Factor(M, device=sim.device)
 

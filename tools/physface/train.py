@@ -16,6 +16,7 @@ SIREN in every layer, no tanh, no Lipschitz).
 
 from __future__ import annotations
 
+import functools
 import logging
 import time
 from dataclasses import asdict, dataclass, field, replace
@@ -1089,9 +1090,11 @@ class TrainingDiverged(RuntimeError):
     """The validation error turned non-finite or blew up; the message names the step."""
 
 
+@functools.lru_cache(maxsize=1)
 def code_digest() -> str:
     """A digest of the package's source: a checkpoint written by other code is not resumed (its model may not
-    mean the same), so a changed model's rerun starts afresh instead of writing the old model again."""
+    mean the same), so a changed model's rerun starts afresh instead of writing the old model again. Read once
+    per process (every checkpoint asks for it): the digest of the code that runs, even if the files change."""
     import hashlib
     from pathlib import Path
 
