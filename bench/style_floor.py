@@ -49,6 +49,24 @@ def main(run: str, names: list[str]) -> None:
         identity_floor(run, cfg, name)
 
 
+def channels(t) -> np.ndarray:
+    """The truth's channels (T,18) of a truth npz, scaled: activations, jaw angle, protrusion."""
+    return np.concatenate([t["activations"], t["jaw_angle"][:, None], t["jaw_protrusion"][:, None]], 1) * SCALE
+
+
+def styled(style, b) -> np.ndarray:
+    """A style map's channels (T,18) of blendweights b, scaled as ``channels``."""
+    a, ang, pro = style(b)
+    return np.c_[a, ang, pro] * SCALE
+
+
+def solve_face(phys, ch: np.ndarray) -> np.ndarray:
+    """The generator's face (T,V,3) from scaled channels (T,18)."""
+    ch = ch / SCALE
+    jaw = ph.jaw_transforms(phys.frame, np.maximum(ch[:, 16], 0), ch[:, 17])
+    return phys.solve(np.maximum(ch[:, :16], 0), jaw)[0]
+
+
 def kernel_map(run: str, name: str):
     """An identity's kernel ridge from its projected training blendweights to its true channels (width and ridge
     weight chosen on the sequence before the last, then refitted on all but the last sequence)."""
@@ -57,7 +75,7 @@ def kernel_map(run: str, name: str):
     seq = t["sequence"]
     last = seq == seq[-1]
     before = seq == seq[~last][-1]
-    y = np.concatenate([t["activations"], t["jaw_angle"][:, None], t["jaw_protrusion"][:, None]], 1) * SCALE
+    y = channels(t)
     bp, fit = w["train_weights"], ~last & ~before
     best = min(((g, a) for g in (0.5, 1, 2, 4) for a in (1e-3, 1e-2, 1e-1)),
                key=lambda ga: float(((KernelRidge(kernel="rbf", gamma=ga[0] / 20, alpha=ga[1]).fit(bp[fit], y[fit])
@@ -76,14 +94,7 @@ def transfer_floor(run: str, cfg: SynthConfig, target: str, source: str) -> None
     style_s = ph.StyleParams.from_arrays(np.load(f"{run}/results/{source}/truth/style.npz"))
 
     def err(ch):
-        ch = ch / SCALE
-        jaw = ph.jaw_transforms(phys.frame, np.maximum(ch[:, 16], 0), ch[:, 17])
-        f, _ = phys.solve(np.maximum(ch[:, :16], 0), jaw)
-        return float(np.linalg.norm(f - gt, axis=-1).mean())
-
-    def styled(st, b):
-        a, ang, pro = st(b)
-        return np.c_[a, ang, pro] * SCALE
+        return float(np.linalg.norm(solve_face(phys, ch) - gt, axis=-1).mean())
 
     # an oracle no model has: the target's true weights recovered from its projected ones by a kernel ridge fitted
     # to the target's training truth (is what the transfer needs still in the projected weights?)
@@ -109,18 +120,13 @@ def identity_floor(run: str, cfg: SynthConfig, name: str) -> None:
     face = np.load(f"{r}/capture/train.npz")["face"]
     seq = t["sequence"]
     last = seq == seq[-1]
-    before = seq == seq[~last][-1]
-    y = np.concatenate([t["activations"], t["jaw_angle"][:, None], t["jaw_protrusion"][:, None]], 1) * SCALE
+    y = channels(t)
     bt, bp = t["blendweights"], w["train_weights"]
 
     def mse(m, b):
         return float(((m.predict(b[last]) - y[last]) ** 2).mean())
 
-    fit = ~last & ~before
-    krr = min(((KernelRidge(kernel="rbf", gamma=g / 20, alpha=a).fit(bp[fit], y[fit]), g, a)
-               for g in (0.5, 1, 2, 4) for a in (1e-3, 1e-2, 1e-1)),
-              key=lambda m: float(((m[0].predict(bp[before]) - y[before]) ** 2).mean()))  # fmt: skip
-    krr = KernelRidge(kernel="rbf", gamma=krr[1] / 20, alpha=krr[2]).fit(bp[~last], y[~last])
+    krr = kernel_map(run, name)
     ridge_p = Ridge(alpha=0.1).fit(bp[~last], y[~last])
     channel = {"ridge(true b)": mse(Ridge(alpha=0.1).fit(bt[~last], y[~last]), bt),
                "ridge(projected b)": mse(ridge_p, bp), "kernel(projected b)": mse(krr, bp)}  # fmt: skip
@@ -136,16 +142,12 @@ def identity_floor(run: str, cfg: SynthConfig, name: str) -> None:
     style = ph.StyleParams.from_arrays(np.load(f"{r}/truth/style.npz"))
 
     def err(ch):
-        ch = ch / SCALE
-        jaw = ph.jaw_transforms(phys.frame, np.maximum(ch[:, 16], 0), ch[:, 17])
-        f, _ = phys.solve(np.maximum(ch[:, :16], 0), jaw)
+        f = solve_face(phys, ch)
         clean = t["face_clean"][sel]
         return np.linalg.norm(f - face[sel], axis=-1).mean(), np.linalg.norm(f - clean, axis=-1).mean()
 
-    a, ang, pro = style(bp[sel])
     runs = {"true channels": y[sel], "ridge(projected b)": ridge_p.predict(bp[sel]),
-            "kernel(projected b)": krr.predict(bp[sel]),
-            "style(projected b)": np.c_[a, ang, pro] * SCALE}  # fmt: skip
+            "kernel(projected b)": krr.predict(bp[sel]), "style(projected b)": styled(style, bp[sel])}  # fmt: skip
     print(f"{name}: face error (capture / clean truth, mm) "
           + ", ".join(f"{k} {e[0]:.4f} / {e[1]:.4f}" for k, e in ((k, err(v)) for k, v in runs.items())),
           flush=True)  # fmt: skip
