@@ -65,7 +65,13 @@ def test_resume_equals_uninterrupted(identities, tmp_path):
         b.train_step()
     torch.save(b.state(), tmp_path / "ckpt.pt")
     c = Trainer(identities, cfg)
-    c.load_state(torch.load(tmp_path / "ckpt.pt", weights_only=True))
+    st = torch.load(tmp_path / "ckpt.pt", weights_only=True)
+    c.load_state(st)
+    for pb, pc, saved in zip(b.ids, c.ids, st["caches"], strict=True):
+        # the checkpoint keeps the warm starts of the frames training replaced, and only those
+        assert pb.touched.any() and len(saved["frames"]) == pb.touched.sum()
+        assert (pc.touched == pb.touched).all() and torch.equal(pc.cache, pb.cache)
+    assert all(len(saved["frames"]) == 0 for saved in Trainer(identities, cfg).state()["caches"])
     for _ in range(3):
         c.train_step()
     for (n, pa), pc in zip(a.model.state_dict().items(), c.model.state_dict().values()):

@@ -29,6 +29,7 @@ import numpy as np
 import scipy.sparse as sp
 import torch
 
+from . import polar as pol
 from .config import build_config
 from .lattice import HexMesh, gauss_gradients
 from .sim import ShapeTargetingSim, SimConfig
@@ -135,13 +136,28 @@ def stretch_targets(mesh: HexMesh, x: torch.Tensor, min_stretch: float = 0.2, ma
     """A* = S(F(x)) = (F^T F)^(1/2) per Gauss point, principal stretches clamped: (T,H,8,3,3), same dtype as x.
 
     Where det F > 0 and no clamp applies, ``min_R ||F - R A*|| = 0``. Returns (A*, clamped (T,) counts)."""
-    F = deformation_gradients(mesh, x)
-    C = F.transpose(-1, -2) @ F
-    lam, Q = torch.linalg.eigh(C)
-    s = lam.clamp_min(0).sqrt()
-    clamped = ((s < min_stretch) | (s > max_stretch)).any(-1).flatten(1).sum(1)
-    s = s.clamp(min_stretch, max_stretch)
-    return (Q * s[..., None, :]) @ Q.transpose(-1, -2), clamped
+    A, clamped = stretch_components(mesh, x, min_stretch, max_stretch)
+    return A.permute(2, 3, 0, 1).reshape(A.shape[2], mesh.n_hexes, 8, 3, 3), clamped
+
+
+def stretch_components(mesh: HexMesh, x: torch.Tensor, min_stretch: float = 0.2, max_stretch: float = 5.0):
+    """stretch_targets in polar's component layout: A* (3,3,T,H*8) and the clamped counts (T,).
+
+    In closed form (polar.right_stretch), with an eigendecomposition only for the points whose stretches are
+    clamped."""
+    D = torch.as_tensor(gauss_gradients(mesh.spacing), dtype=x.dtype, device=x.device)  # (8 q, 3 j, 8 k)
+    X = x[:, torch.as_tensor(mesh.hexes, device=x.device)]  # (T,H,8 k,3 c)
+    F = torch.einsum("thkc,qjk->cjthq", X, D).reshape(3, 3, -1)
+    A, s = pol.right_stretch(F)
+    out = ((s < min_stretch) | (s > max_stretch)).any(0)
+    idx = out.nonzero().squeeze(1)
+    if len(idx):
+        Fo = F[:, :, idx].permute(2, 0, 1)
+        lam, Q = torch.linalg.eigh(Fo.transpose(-1, -2) @ Fo)
+        so = lam.clamp_min(0).sqrt().clamp(min_stretch, max_stretch)
+        A[:, :, idx] = ((Q * so[..., None, :]) @ Q.transpose(-1, -2)).permute(1, 2, 0)
+    T = x.shape[0]
+    return A.reshape(3, 3, T, -1), out.reshape(T, -1).sum(1)
 
 
 def fit_capture(mesh: HexMesh, embedding, capture: dict, cfg: InversionConfig, mu: float = 1.0,

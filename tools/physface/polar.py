@@ -67,6 +67,39 @@ def hat(w: torch.Tensor) -> torch.Tensor:
     return torch.stack([z, -w[2], w[1], w[2], z, -w[0], -w[1], w[0], z]).reshape(3, 3, *w.shape[1:])
 
 
+def sym_eigenvalues(C: torch.Tensor) -> torch.Tensor:
+    """Eigenvalues (3,*b), ascending, of the symmetric (3,3,*b) C in closed form: the trigonometric solution of
+    the characteristic cubic of ``C - tr(C)/3 I`` (Smith 1961). Their error is about eps times the spread of the
+    eigenvalues (bounded where two coincide: only the eigenvectors are ill-conditioned there)."""
+    q = (C[0, 0] + C[1, 1] + C[2, 2]) / 3
+    b0, b1, b2 = C[0, 0] - q, C[1, 1] - q, C[2, 2] - q
+    c01, c02, c12 = C[0, 1], C[0, 2], C[1, 2]
+    p = ((b0 * b0 + b1 * b1 + b2 * b2 + 2 * (c01 * c01 + c02 * c02 + c12 * c12)) / 6).sqrt()
+    det_b = b0 * (b1 * b2 - c12 * c12) - c01 * (c01 * b2 - c12 * c02) + c02 * (c01 * c12 - b1 * c02)
+    r = torch.where(p > 0, det_b / (2 * p.clamp_min(torch.finfo(C.dtype).tiny) ** 3), 0.0).clamp(-1.0, 1.0)
+    phi = torch.acos(r) / 3
+    hi = q + 2 * p * torch.cos(phi)
+    lo = q + 2 * p * torch.cos(phi + 2 * torch.pi / 3)
+    return torch.stack([lo, 3 * q - hi - lo, hi])
+
+
+def right_stretch(F: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """``U = (F^T F)^(1/2)`` and the singular values s (3,*b), ascending, of (3,3,*b) F, in closed form: s from
+    the eigenvalues of ``C = F^T F``, then ``U = (-C^2 + (i1^2 - i2) C + i1 i3 I) / (i1 i2 - i3)`` with the
+    invariants i of U (Hoger and Carlson 1984), well conditioned while no two singular values are near 0."""
+    pairs = ((0, 0), (1, 1), (2, 2), (1, 2), (0, 2), (0, 1))
+    c = [F[0, a] * F[0, b] + F[1, a] * F[1, b] + F[2, a] * F[2, b] for a, b in pairs]  # C's 6 components
+    C = torch.stack([c[0], c[5], c[4], c[5], c[1], c[3], c[4], c[3], c[2]]).reshape(F.shape)
+    s = sym_eigenvalues(C).clamp_min(0).sqrt()
+    i1 = s[0] + s[1] + s[2]
+    i2 = s[0] * s[1] + s[0] * s[2] + s[1] * s[2]
+    i3 = s[0] * s[1] * s[2]
+    lin, diag, den = i1 * i1 - i2, i1 * i3, i1 * i2 - i3
+    u = [(lin * C[a, b] - (C[a, 0] * C[0, b] + C[a, 1] * C[1, b] + C[a, 2] * C[2, b]) + (diag if a == b else 0)) / den
+         for a, b in pairs]  # fmt: skip
+    return torch.stack([u[0], u[5], u[4], u[5], u[1], u[3], u[4], u[3], u[2]]).reshape(F.shape), s
+
+
 def _svd_rotation(M: torch.Tensor) -> torch.Tensor:
     """Closest rotation by SVD for (3,3,n) M (any determinant)."""
     Mb = M.permute(2, 0, 1)

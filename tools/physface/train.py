@@ -284,6 +284,7 @@ class _Prepared:
         T = len(data.frames_face)
         self.train_idx, self.val_idx = split_frames(data.sequence, T, cfg.val_sequences, data.name)
         self.cache = None if self.sim is None else self.sim.rest.expand(T, -1, -1).clone()
+        self.touched = np.zeros(T, bool)  # frames whose warm starts training has replaced (kept by checkpoints)
         self.fit_target = None  # (T_train, n, 6) float32: A* - I per training frame and query point (canonical)
         if self.sim is not None and cfg.fit_steps > 0:
             if data.lattice_fit is None:
@@ -343,20 +344,19 @@ def actuation_targets(mesh, x: np.ndarray, R: torch.Tensor | None, cfg: TrainCon
     """Regression targets of the physics-informed start: (T,n,6) float32 ``A* - I`` at the query points, in the
     frame the network answers in (``R A* R^T`` with the warp, Eq. 3 inverted; on R's device), and the count of
     clamped points."""
-    from .inversion import stretch_targets
+    from . import polar as pol
+    from .inversion import stretch_components
 
     out, clamped = [], 0
     device = "cpu" if R is None else R.device
-    idx = torch.tensor([[0, 0], [1, 1], [2, 2], [1, 2], [0, 2], [0, 1]])
+    Rc = None if R is None else R.to(torch.float64).permute(1, 2, 0)[:, :, None]  # (3,3,1,n)
     for s in range(0, len(x), chunk):
         xs = torch.as_tensor(x[s : s + chunk], device=device)
-        A, c = stretch_targets(mesh, xs, cfg.fit_min_stretch, cfg.fit_max_stretch)
-        A = A.reshape(A.shape[0], -1, 3, 3)
-        if R is not None:
-            Rd = R.to(A.dtype)
-            A = Rd[None] @ A @ Rd.transpose(1, 2)[None]
-        A = A - torch.eye(3, dtype=A.dtype)
-        out.append(A[..., idx[:, 0], idx[:, 1]].to(torch.float32))
+        A, c = stretch_components(mesh, xs, cfg.fit_min_stretch, cfg.fit_max_stretch)  # (3,3,t,n)
+        if Rc is not None:
+            A = pol.matmul(pol.matmul(Rc.to(A.dtype), A), pol.transpose(Rc.to(A.dtype)))
+        six = torch.stack([A[0, 0] - 1, A[1, 1] - 1, A[2, 2] - 1, A[1, 2], A[0, 2], A[0, 1]], -1)
+        out.append(six.to(torch.float32))
         clamped += int(c.sum())
     return torch.cat(out), clamped
 
@@ -505,11 +505,13 @@ class ModelDriver:
             x = simulate_contact(p.contact, A, targets, x0, stats=stats)
             if warm:
                 p.contact_cache[idx] = x.detach().cpu().numpy()
+                p.touched[idx] = True
             return self.embed_face(k, x), Ac, jaw
         x0 = p.cache[frames] if warm else None
         x = simulate(p.sim, A, targets, x0=x0, stats=stats)
         if warm:
             p.cache[frames] = x.detach()
+            p.touched[frames.cpu().numpy()] = True
         return self.embed_face(k, x), Ac, jaw
 
     def embed_face(self, k: int, x: torch.Tensor) -> torch.Tensor:
@@ -886,12 +888,18 @@ class Trainer(ModelDriver):
                           sort_keys=True, default=str)  # fmt: skip
 
     def state(self) -> dict:
+        """The resumable state. Of the warm-start caches only the frames training has replaced: the rest are
+        rebuilt from the inputs (a full cache is hundreds of MB, and writing it dominated the regression)."""
+        caches = []
+        for p in self.ids:
+            idx = np.flatnonzero(p.touched)
+            caches.append({"frames": torch.as_tensor(idx),
+                           "x": None if p.cache is None else p.cache[torch.as_tensor(idx, device=p.cache.device)],
+                           "contact": None if p.contact_cache is None else torch.as_tensor(p.contact_cache[idx])})  # fmt: skip
         return {"step": self.step, "model": self.model.state_dict(), "optimizer": self.optimizer.state_dict(),
                 "fingerprint": self.fingerprint(),
                 "rng": self.rng.get_state(), "torch_rng": torch.get_rng_state(),
-                "caches": [p.cache for p in self.ids], "history_len": len(self.history),
-                "contact_caches": [None if p.contact_cache is None else torch.as_tensor(p.contact_cache)
-                                   for p in self.ids],
+                "caches": caches, "history_len": len(self.history),
                 "best": self.best, "stale": self.stale, "stopped": self.stopped}  # fmt: skip
 
     def load_state(self, st: dict) -> None:
@@ -900,11 +908,13 @@ class Trainer(ModelDriver):
         self.optimizer.load_state_dict(st["optimizer"])
         self.rng.set_state(st["rng"])
         torch.set_rng_state(st["torch_rng"])
-        for p, c in zip(self.ids, st["caches"]):
-            p.cache = c
-        for p, c in zip(self.ids, st.get("contact_caches") or [None] * len(self.ids)):
-            if c is not None:
-                p.contact_cache = c.numpy().copy()
+        for p, c in zip(self.ids, st["caches"], strict=True):
+            idx = c["frames"].numpy()
+            p.touched[idx] = True
+            if c["x"] is not None:
+                p.cache[torch.as_tensor(idx, device=p.cache.device)] = c["x"].to(p.cache)
+            if c["contact"] is not None:
+                p.contact_cache[idx] = c["contact"].numpy()
         self.best, self.stale, self.stopped = st["best"], int(st["stale"]), st["stopped"]
 
     # ------------------------------------------------------------------ validation and early stop
