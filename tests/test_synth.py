@@ -97,6 +97,18 @@ def test_actuation_volume_preserving_and_identity_at_rest(cfg, phys):
     assert (A - torch.eye(3, dtype=torch.float64)).abs().max() > 0.1  # and it does something
 
 
+def test_symmetric_exponential_matches_the_general_one_at_every_scale():
+    """sym_expm (Taylor series with scaling and squaring on 6 components) against torch's general expm, from
+    tiny to large exponents (several squarings), and exactly I at 0."""
+    gen = torch.Generator().manual_seed(3)
+    for scale in (1e-8, 0.05, 0.5, 3.0):
+        S = scale * torch.randn(4, 500, 3, 3, generator=gen, dtype=torch.float64)
+        S = S + S.transpose(-1, -2)
+        A, B = ph.sym_expm(S), torch.linalg.matrix_exp(S)
+        assert ((A - B).abs().amax((-1, -2)) / B.abs().amax((-1, -2))).max() < 1e-13, scale
+    assert torch.equal(ph.sym_expm(torch.zeros(2, 3, 3, dtype=torch.float64)), torch.eye(3).double().expand(2, 3, 3))
+
+
 def test_styles_differ_and_are_nonlinear(cfg, phys):
     """The same b = e_k gives different expressions on two identities (compared in the template)."""
     names = ph.expression_names(cfg.n_expressions)

@@ -24,6 +24,8 @@ The jaw rotates about the identity's hinge axis (the x axis of its jaw frame) an
 
 from __future__ import annotations
 
+import math
+
 from dataclasses import dataclass
 
 import numpy as np
@@ -224,7 +226,37 @@ def actuation(a: np.ndarray, G: np.ndarray):
     import torch
 
     S = -np.einsum("tm,mnij->tnij", np.asarray(a, np.float64), G)
-    return torch.linalg.matrix_exp(torch.as_tensor(S))
+    return sym_expm(torch.as_tensor(S))
+
+
+#: Taylor degree and the norm every scaled exponent is brought under: truncation below 0.25^13 / 13! ~ 2e-18
+_EXPM_DEGREE, _EXPM_NORM = 12, 0.25
+
+
+def sym_expm(S):
+    """Matrix exponential of symmetric matrices S (*b,3,3) (torch): scaling and squaring of the Taylor series, in
+    elementwise arithmetic on the 6 independent components (every product is of commuting symmetric matrices,
+    so it stays symmetric). One squaring count for the batch, from its largest Frobenius norm; agrees with
+    torch.linalg.matrix_exp to about 1e-15 relative, several times faster on many small matrices."""
+    import torch
+
+    pairs = ((0, 0), (1, 1), (2, 2), (1, 2), (0, 2), (0, 1))
+    full = (0, 5, 4, 5, 1, 3, 4, 3, 2)  # the 3x3 entries (row-major) as indices of the 6 components
+
+    def mul(X, Y):  # product of two commuting symmetric matrices, as 6 components
+        return [sum(X[full[3 * a + k]] * Y[full[3 * k + b]] for k in range(3)) for a, b in pairs]
+
+    norm = float(S.square().sum((-1, -2)).sqrt().max()) if S.numel() else 0.0
+    squarings = max(0, math.ceil(math.log2(norm / _EXPM_NORM))) if norm > _EXPM_NORM else 0
+    T = [S[..., a, b] / 2.0**squarings for a, b in pairs]
+    one = torch.ones_like(T[0])
+    X = [one + T[i] / _EXPM_DEGREE if i < 3 else T[i] / _EXPM_DEGREE for i in range(6)]  # Horner, innermost
+    for k in range(_EXPM_DEGREE - 1, 0, -1):
+        P = mul(T, X)
+        X = [(one if i < 3 else 0.0) + P[i] / k for i in range(6)]
+    for _ in range(squarings):
+        X = mul(X, X)
+    return torch.stack([X[i] for i in full], -1).reshape(S.shape)
 
 
 def polar_rotation(J: np.ndarray) -> np.ndarray:
