@@ -893,9 +893,9 @@ class Trainer(ModelDriver):
         caches = []
         for p in self.ids:
             idx = np.flatnonzero(p.touched)
-            caches.append({"frames": torch.as_tensor(idx),
-                           "x": None if p.cache is None else p.cache[torch.as_tensor(idx, device=p.cache.device)],
-                           "contact": None if p.contact_cache is None else torch.as_tensor(p.contact_cache[idx])})  # fmt: skip
+            x = None if p.cache is None else p.cache[torch.as_tensor(idx, device=p.cache.device)]
+            contact = None if p.contact_cache is None else torch.as_tensor(p.contact_cache[idx])
+            caches.append({"frames": torch.as_tensor(idx), "x": x, "contact": contact})
         return {"step": self.step, "model": self.model.state_dict(), "optimizer": self.optimizer.state_dict(),
                 "fingerprint": self.fingerprint(),
                 "rng": self.rng.get_state(), "torch_rng": torch.get_rng_state(),

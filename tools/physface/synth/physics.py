@@ -25,7 +25,6 @@ The jaw rotates about the identity's hinge axis (the x axis of its jaw frame) an
 from __future__ import annotations
 
 import math
-
 from dataclasses import dataclass
 
 import numpy as np
