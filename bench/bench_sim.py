@@ -8,6 +8,7 @@ scipy's SuperLU, plain (unaccelerated) PD.
 
     python bench/bench_sim.py                 # all sizes, each in its own process, writes bench/results.json
     python bench/bench_sim.py --size 10.8k    # one size, prints JSON
+    python bench/bench_sim.py --size 41.5k --device cpu --device cuda   # forward and adjoint per device, JSON
 """
 
 from __future__ import annotations
@@ -144,15 +145,119 @@ def run_size(name: str, plain_cap: int, anderson: int) -> dict:
     return out
 
 
+def _sync(device: torch.device) -> None:
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+
+
+def run_device(name: str, device: torch.device, anderson: int) -> tuple[dict, torch.Tensor]:
+    """The box's simulator on ``device`` (the default backend there): set-up with the factorization, forward to a
+    relative gradient norm of 1e-6 from rest (first and second call) and warm-started, the adjoint to 1e-6 with
+    the parameter gradients. Returns the figures and the solution (on the CPU)."""
+    from fields import box_problem
+    from physface.actuation import smooth_random_actuation
+    from physface.sim import ShapeTargetingSim, SimConfig
+
+    mesh, fixed = box_problem(name)
+    out = {"device": str(device), "size": name, "hexes": mesh.n_hexes, "nodes": mesh.n_nodes}
+    if device.type == "cuda":
+        out["gpu"] = torch.cuda.get_device_name(device)
+        torch.cuda.reset_peak_memory_stats(device)
+    cfg = SimConfig(rtol=1e-6, adjoint_rtol=1e-6, anderson=anderson, max_iter=5000)
+    _sync(device)
+    t0 = time.perf_counter()
+    sim = ShapeTargetingSim(mesh, cfg, fixed_nodes=fixed, device=device)
+    _sync(device)
+    out.update(setup_s=time.perf_counter() - t0, backend=sim.factor.backend, factor_s=sim.factor.factor_seconds)
+    A = smooth_random_actuation(mesh, seed=0).to(device)
+    A_pert = smooth_random_actuation(mesh, seed=0, scale=1.05).to(device)
+    t0 = time.perf_counter()
+    sim.forward(A)  # first call: also pays for first-touch memory (and kernel loading on a GPU)
+    _sync(device)
+    out["forward_first_call_s"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    x, info, eq = sim.forward(A)
+    _sync(device)
+    out["forward"] = {
+        "seconds": time.perf_counter() - t0,
+        "iterations": int(info.iterations[0]),
+        "local_s": info.seconds["local"],
+        "solve_s": info.seconds["solve"],
+        "residual": float(info.residual[0]),
+        "safeguard_rejections": info.safeguard_rejections,
+    }
+    xp, _, _ = sim.forward(A_pert)
+    _sync(device)
+    t0 = time.perf_counter()
+    xw, infow, _ = sim.forward(A, x0=xp)
+    _sync(device)
+    out["warm"] = {
+        "seconds": time.perf_counter() - t0,
+        "iterations": int(infow.iterations[0]),
+        "max_diff_mm": float((xw - x).abs().max()),
+    }
+    g = torch.randn(x.shape, dtype=x.dtype, generator=torch.Generator().manual_seed(0)).to(device)
+    _sync(device)
+    t0 = time.perf_counter()
+    lam, st = sim.adjoint(eq, g)
+    _sync(device)
+    out["backward"] = {
+        "seconds": time.perf_counter() - t0,
+        "cg_iterations": int(st["iterations"][0]),
+        "fallbacks": st["fallbacks"],
+    }
+    sim.parameter_gradients(eq, lam)
+    _sync(device)
+    out["backward"]["with_parameter_gradients_s"] = time.perf_counter() - t0
+    if device.type == "cuda":
+        out["peak_gpu_mb"] = torch.cuda.max_memory_allocated(device) / 2**20
+    return out, x.cpu()
+
+
+def run_devices(name: str, devices: list[str], anderson: int) -> dict:
+    """:func:`run_device` for each device in turn, and how far their solutions are apart."""
+    res = {
+        "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores",
+        "threads": torch.get_num_threads(),
+        "torch": torch.__version__,
+        "cuda": torch.version.cuda,
+        "anderson": anderson,
+        "devices": [],
+    }
+    xs = []
+    for d in dict.fromkeys(devices):
+        dev = torch.device(d)
+        if dev.type == "cuda" and not torch.cuda.is_available():
+            raise SystemExit(f"--device {d}: torch {torch.__version__} sees no CUDA device")
+        out, x = run_device(name, dev, anderson)
+        res["devices"].append(out)
+        xs.append(x)
+    if len(xs) > 1:
+        res["max_diff_to_first_mm"] = [float((x - xs[0]).abs().max()) for x in xs[1:]]
+    return res
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--size", choices=["1k", "10.8k", "41.5k"], default=None)
     ap.add_argument("--plain-cap", type=int, default=3000, help="iteration cap of the plain-PD baseline")
     ap.add_argument("--anderson", type=int, default=10)
     ap.add_argument("--threads", type=int, default=2)
-    ap.add_argument("--out", default=str(HERE / "results.json"))
+    ap.add_argument("--out", default=None, help="the JSON file [bench/results.json; with --device: none, stdout]")
+    ap.add_argument(
+        "--device", action="append", default=None, help="with --size: forward and adjoint alone, per device (repeat)"
+    )
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
+    if args.device:
+        if not args.size:
+            ap.error("--device needs --size")
+        sys.path.insert(0, str(HERE))
+        text = json.dumps(run_devices(args.size, args.device, args.anderson), indent=1)
+        print(text)
+        if args.out:
+            Path(args.out).write_text(text)
+        return
     if args.size:
         sys.path.insert(0, str(HERE))
         print(json.dumps(run_size(args.size, args.plain_cap, args.anderson)))
@@ -187,7 +292,7 @@ def main():
         res = json.loads(proc.stdout.strip().splitlines()[-1])
         print(json.dumps(res, indent=1), flush=True)
         results["sizes"].append(res)
-    Path(args.out).write_text(json.dumps(results, indent=1))
+    Path(args.out or HERE / "results.json").write_text(json.dumps(results, indent=1))
 
 
 if __name__ == "__main__":

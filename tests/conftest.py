@@ -9,10 +9,33 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
 
 import numpy as np  # noqa: E402
+import pytest  # noqa: E402
 import torch  # noqa: E402
 
 # tests use tiny problems, where a second thread only costs synchronization (badly so on a loaded machine)
 torch.set_num_threads(1)
+
+
+def pytest_addoption(parser):
+    parser.addoption("--device", default="cpu", help="torch device of the tests taking the device fixture: cpu, cuda")
+
+
+@pytest.fixture(scope="session")
+def device(request) -> torch.device:
+    """The torch device of ``--device`` (default cpu); with a CUDA device torch cannot see, the tests that take
+    this fixture are skipped."""
+    dev = torch.device(request.config.getoption("--device"))
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        pytest.skip(f"--device {dev}: torch {torch.__version__} sees no CUDA device")
+    if dev.type == "cuda" and (dev.index or 0) >= torch.cuda.device_count():
+        pytest.skip(f"--device {dev}: torch sees {torch.cuda.device_count()} CUDA device(s)")
+    return dev
+
+
+def skip_unless_cpu(device: torch.device, what: str) -> None:
+    """Skip a test of something that runs on the CPU only (``what``) when the tests run on another device."""
+    if device.type != "cpu":
+        pytest.skip(f"{what} runs on the CPU only, not on {device}")
 
 
 def box_surface(extents, corner=(0.0, 0.0, 0.0), subdivide: int = 0) -> tuple[np.ndarray, np.ndarray]:

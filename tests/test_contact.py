@@ -12,56 +12,58 @@ from physface.contact import ContactConfig, ContactSolver
 from physface.sim import ShapeTargetingSim, SimConfig
 
 
-def _pushing_blocks(gap=0.3, stretch=1.12):
+def _pushing_blocks(device, gap=0.3, stretch=1.12):
+    """The simulator (on ``device``) of two blocks fixed at their far faces, the actuation (on ``device``) that
+    grows block A towards block B, the face embedding and its triangles."""
     mesh, emb = make_two_blocks(gap)
     n, labels = mesh.components()
     piece_a = labels[emb["face"].hex[0]]
     x = mesh.nodes[:, 0]
     fixed = np.flatnonzero((x <= x.min() + 1e-9) | (x >= x.max() - 1e-9))
-    sim = ShapeTargetingSim(mesh, SimConfig(rtol=1e-8), fixed_nodes=fixed)
+    sim = ShapeTargetingSim(mesh, SimConfig(rtol=1e-8), fixed_nodes=fixed, device=device)
     A = identity_actuation(1, mesh.n_hexes)
     A[0, torch.as_tensor(labels == piece_a), :, 0, 0] = stretch  # block A grows towards block B
     W = emb["face"].matrix(mesh.hexes, mesh.n_nodes)
-    return sim, A, W, emb.faces["face"]
+    return sim, A.to(device), W, emb.faces["face"]
 
 
-def test_barrier_keeps_pushed_blocks_apart():
-    sim, A, W, faces = _pushing_blocks()
+def test_barrier_keeps_pushed_blocks_apart(device):
+    sim, A, W, faces = _pushing_blocks(device)
     solver = ContactSolver(sim, W, faces, ContactConfig(dhat_mm=0.1, rtol=1e-6))
     x_free, _, _ = sim.forward(A)
-    assert solver.has_intersections(x_free[0].numpy())  # without contact the blocks overlap
+    assert solver.has_intersections(x_free[0].cpu().numpy())  # without contact the blocks overlap
     x, st = solver.solve(A, None, sim.mesh.nodes)
     assert not solver.has_intersections(x)
     assert st.converged and 0 < st.min_distance_mm < 0.1 and st.n_collisions > 0
     # block A is held back: its far face moved less than without contact, and block B is pushed
     face = W @ x
-    face_free = W @ x_free[0].numpy()
+    face_free = W @ x_free[0].cpu().numpy()
     assert face[:8, 0].max() < face_free[:8, 0].max() - 0.1
     assert (face[8:, 0] - (W[8:] @ sim.mesh.nodes)[:, 0]).max() > 1e-3
 
 
-def test_without_contact_activity_the_solution_is_the_forward_solve():
-    sim, A, W, faces = _pushing_blocks(gap=0.3, stretch=1.02)  # 0.1 mm growth: never within dhat
+def test_without_contact_activity_the_solution_is_the_forward_solve(device):
+    sim, A, W, faces = _pushing_blocks(device, gap=0.3, stretch=1.02)  # 0.1 mm growth: never within dhat
     solver = ContactSolver(sim, W, faces, ContactConfig(dhat_mm=0.05, rtol=1e-7))
     x, st = solver.solve(A, None, sim.mesh.nodes)
     x_free, _, _ = sim.forward(A)
     assert st.n_collisions == 0 and st.converged
-    assert np.abs(x - x_free[0].numpy()).max() < 1e-5
+    assert np.abs(x - x_free[0].cpu().numpy()).max() < 1e-5
 
 
-def test_intersecting_start_state_is_refused():
-    sim, A, W, faces = _pushing_blocks()
+def test_intersecting_start_state_is_refused(device):
+    sim, A, W, faces = _pushing_blocks(device)
     solver = ContactSolver(sim, W, faces, ContactConfig(dhat_mm=0.1))
     x_free, _, _ = sim.forward(A)
     with pytest.raises(ValueError, match="collision-free"):
-        solver.solve(A, None, x_free[0].numpy())
+        solver.solve(A, None, x_free[0].cpu().numpy())
 
 
-def test_friction_drags_the_other_block_along():
+def test_friction_drags_the_other_block_along(device):
     """Block A presses on block B, then shears: with friction B's contact face follows A's sliding."""
     from physface.contact import solve_sequence
 
-    sim, A, W, faces = _pushing_blocks()
+    sim, A, W, faces = _pushing_blocks(device)
     A2 = A.clone()
     hex_a = A[0, :, 0, 0, 0] != 1.0
     A2[0, hex_a, :, 1, 0] = A2[0, hex_a, :, 0, 1] = 0.08  # shear in the x-y plane
@@ -84,22 +86,22 @@ def test_friction_drags_the_other_block_along():
     assert min(slide[0.8], slide["elastic"]) > 1.5 * slide[0.0] + 1e-3, slide
 
 
-def test_contact_adjoint_matches_finite_differences():
+def test_contact_adjoint_matches_finite_differences(device):
     """d(w . x)/dA through the contact-augmented equilibrium (fixed barrier stiffness, barrier active).
 
     The base actuation is perturbed off the symmetric push: there the frictionless contact is a bifurcation point
     (either sign of a tiny perturbation picks another branch, 0.07 mm apart) and has no derivative."""
     from physface.layer import LayerStats, simulate, simulate_contact
 
-    sim, A, W, faces = _pushing_blocks(stretch=1.03)
+    sim, A, W, faces = _pushing_blocks(device, stretch=1.03)
     solver = ContactSolver(sim, W, faces, ContactConfig(dhat_mm=0.3, rtol=1e-10, max_iter=300,
                                                         barrier_stiffness=10.0))  # fmt: skip
     x0 = sim.mesh.nodes[None]
     rng = np.random.default_rng(0)
     sym = lambda d: 0.5 * (d + d.transpose(-1, -2))  # noqa: E731
-    Ab = A + 1e-3 * sym(torch.as_tensor(rng.normal(size=A.shape)))
-    dA = 0.01 * sym(torch.as_tensor(rng.normal(size=A.shape)))
-    w = torch.as_tensor(rng.normal(size=x0.shape))
+    Ab = A + 1e-3 * sym(torch.as_tensor(rng.normal(size=A.shape), device=device))
+    dA = 0.01 * sym(torch.as_tensor(rng.normal(size=A.shape), device=device))
+    w = torch.as_tensor(rng.normal(size=x0.shape), device=device)
     A_ = Ab.clone().requires_grad_(True)
     stats = LayerStats()
     x = simulate_contact(solver, A_, None, x0, stats)
@@ -116,7 +118,7 @@ def test_contact_adjoint_matches_finite_differences():
     assert abs(float((A2.grad * dA).sum()) - fd) > 1e-2 * abs(fd)
 
 
-def test_an_unconverged_contact_solve_is_never_used_silently():
+def test_an_unconverged_contact_solve_is_never_used_silently(device):
     """One Newton iteration cannot reach rtol 1e-10 with the blocks pressed together: the sequence solve stops
     naming the frame, the differentiable layer refuses to return (no gradient through a non-equilibrium), and
     only an explicit raise_on_failure=False returns the frame, marked unconverged."""
@@ -124,7 +126,7 @@ def test_an_unconverged_contact_solve_is_never_used_silently():
     from physface.layer import simulate_contact
     from physface.sim import ConvergenceError
 
-    sim, A, W, faces = _pushing_blocks()
+    sim, A, W, faces = _pushing_blocks(device)
     solver = ContactSolver(sim, W, faces, ContactConfig(dhat_mm=0.1, rtol=1e-10, max_iter=1))
     with pytest.raises(ConvergenceError, match="contact solve failed for 1 frame.*frame 0"):
         solve_sequence(solver, lambda t: (A[t : t + 1], None), len(A), sim.mesh.nodes)
@@ -137,7 +139,7 @@ def test_an_unconverged_contact_solve_is_never_used_silently():
     assert all(s.converged for s in solve_sequence(good, lambda t: (A[t : t + 1], None), len(A), sim.mesh.nodes)[1])
 
 
-def test_bone_target_gradient_through_contact_at_training_tolerances():
+def test_bone_target_gradient_through_contact_at_training_tolerances(device):
     """d(w . x)/dp for the bone targets p through the contact-augmented equilibrium, with the adaptive barrier
     stiffness (barrier_stiffness None) and the training tolerances of config.yaml (simulate rtol / adjoint_rtol
     1e-5, contact rtol 1e-6): the nodes of block A's far face are attached and pushed towards block B. Measured:
@@ -151,17 +153,20 @@ def test_bone_target_gradient_through_contact_at_training_tolerances():
     held = np.flatnonzero(x <= x.min() + 1e-9)  # block A's far face: driven by the "bone"
     far_b = np.flatnonzero(x >= x.max() - 1e-9)  # block B's far face: fixed
     att = sp.csr_matrix((np.ones(len(held)), (np.arange(len(held)), held)), shape=(len(held), mesh.n_nodes))
-    sim = ShapeTargetingSim(mesh, SimConfig(rtol=1e-5, adjoint_rtol=1e-5), attachment=att, fixed_nodes=far_b)
+    sim = ShapeTargetingSim(mesh, SimConfig(rtol=1e-5, adjoint_rtol=1e-5), attachment=att, fixed_nodes=far_b,
+                            device=device)  # fmt: skip
     W = emb["face"].matrix(mesh.hexes, mesh.n_nodes)
     solver = ContactSolver(sim, W, emb.faces["face"], ContactConfig(dhat_mm=0.2, rtol=1e-6, max_iter=300))
     tight = ContactSolver(sim, W, emb.faces["face"], ContactConfig(dhat_mm=0.2, rtol=1e-10, max_iter=300))
     A = identity_actuation(1, mesh.n_hexes)
     A[0, torch.as_tensor(labels == labels[emb["face"].hex[0]]), :, 0, 0] = 1.06
+    A = A.to(device)
     rng = np.random.default_rng(1)
     # pushed into contact, a little off the symmetric push (there frictionless contact bifurcates: no derivative)
     p0 = torch.as_tensor(mesh.nodes[held] + [0.45, 0.0, 0.0] + 0.02 * rng.normal(size=(len(held), 3)))[None]
     dp = torch.as_tensor(rng.normal(size=p0.shape)) * torch.tensor([1.0, 0.2, 0.2])
     w = torch.as_tensor(rng.normal(size=(1, mesh.n_nodes, 3)))
+    p0, dp, w = p0.to(device), dp.to(device), w.to(device)
     x0 = mesh.nodes[None]
     p_ = p0.clone().requires_grad_(True)
     stats = LayerStats()
@@ -175,7 +180,7 @@ def test_bone_target_gradient_through_contact_at_training_tolerances():
     assert abs(analytic - fd) < 2e-3 * abs(fd), (analytic, fd)
 
 
-def test_the_contact_band_keeps_a_pressed_lip_off_the_skin_outside_the_mask():
+def test_the_contact_band_keeps_a_pressed_lip_off_the_skin_outside_the_mask(device):
     """Block A is the lip (the lip mask), block B the skin around it; A's far face is attached to a "jaw" that
     presses it 0.6 mm towards B across the 0.3 mm gap. With the proxy on the mask alone (band 0) the barrier
     never sees B: the whole surface intersects, between the lip and the skin. With the mask grown by a band
@@ -188,14 +193,14 @@ def test_the_contact_band_keeps_a_pressed_lip_off_the_skin_outside_the_mask():
     held = np.flatnonzero(x <= x.min() + 1e-9)
     far_b = np.flatnonzero(x >= x.max() - 1e-9)
     att = sp.csr_matrix((np.ones(len(held)), (np.arange(len(held)), held)), shape=(len(held), mesh.n_nodes))
-    sim = ShapeTargetingSim(mesh, SimConfig(rtol=1e-8), attachment=att, fixed_nodes=far_b)
+    sim = ShapeTargetingSim(mesh, SimConfig(rtol=1e-8), attachment=att, fixed_nodes=far_b, device=device)
     W = emb["face"].matrix(mesh.hexes, mesh.n_nodes)
     faces = emb.faces["face"]
     rest = W @ mesh.nodes
     lip = rest[:, 0] < 5.15  # block A's vertices
     assert 0 < lip.sum() < len(lip)
-    A = identity_actuation(1, mesh.n_hexes)
-    jaw = torch.as_tensor(mesh.nodes[held] + [0.6, 0.0, 0.0])[None]
+    A = identity_actuation(1, mesh.n_hexes).to(device)
+    jaw = torch.as_tensor(mesh.nodes[held] + [0.6, 0.0, 0.0], device=device)[None]
     results = {}
     for band in (0.0, 2.0, None):
         solver = ContactSolver.for_lips(sim, W, faces, lip, ContactConfig(dhat_mm=0.1, rtol=1e-6, band_mm=band))
@@ -234,13 +239,13 @@ def test_triangles_intersecting_at_rest_are_found_and_left_out_of_the_proxy():
     assert len(tri) == 1
 
 
-def test_the_contact_preconditioner_is_the_inverse_of_elastic_plus_contact_matrix():
+def test_the_contact_preconditioner_is_the_inverse_of_elastic_plus_contact_matrix(device):
     """The Woodbury form over K's factorization (few vertices in contact) and the sparse factorization (many)
     both apply M^-1 with M = K (x) I3 + (Wc (x) I3)^T HB (Wc (x) I3), here with a random PSD HB on a few proxy
     vertices; the columns kept for one contact set serve the next."""
     import scipy.sparse as sp
 
-    sim, A, W, faces = _pushing_blocks()
+    sim, A, W, faces = _pushing_blocks(device)
     solver = ContactSolver(sim, W, faces, ContactConfig(dhat_mm=0.1, friction=0.5))
     rng = np.random.default_rng(0)
     K3 = sp.kron(sim.K_ff_scipy, sp.identity(3)).toarray()

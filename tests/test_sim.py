@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 import torch
+from conftest import skip_unless_cpu
 from physface import polar as pol
 from physface.actuation import smooth_random_actuation
 from physface.lattice import GAUSS_POINTS, box_lattice, gauss_gradients, trilinear_weights
@@ -68,41 +69,41 @@ def test_gauss_gradients_reproduce_affine_maps():
 
 
 # ------------------------------------------------------------------------------------------------ polar
-def test_polar_rotation_cold_and_warm():
+def test_polar_rotation_cold_and_warm(device):
     gen = torch.Generator().manual_seed(1)
     n = 500
-    R_true = random_rotations(n, gen)
-    S = torch.randn(3, 3, n, generator=gen) * 0.3
-    S = pol.matmul(S, pol.transpose(S)) + 0.5 * torch.eye(3)[:, :, None]  # SPD
+    R_true = random_rotations(n, gen).to(device)
+    S = torch.randn(3, 3, n, generator=gen).to(device) * 0.3
+    S = pol.matmul(S, pol.transpose(S)) + 0.5 * torch.eye(3, device=device)[:, :, None]  # SPD
     M = pol.matmul(R_true, S)
     R, _ = pol.polar_rotation(M, tol=1e-15)
     assert (R - R_true).abs().max() < 1e-12
-    R0 = pol.matmul(R_true, pol.cayley(0.05 * torch.randn(3, n, generator=gen)))
+    R0 = pol.matmul(R_true, pol.cayley(0.05 * torch.randn(3, n, generator=gen).to(device)))
     Rw, its = pol.polar_rotation(M, R0, tol=1e-15)
     assert (Rw - R_true).abs().max() < 1e-12 and its <= 4
 
 
-def test_polar_rotation_of_inverted_matrices_is_a_proper_rotation():
+def test_polar_rotation_of_inverted_matrices_is_a_proper_rotation(device):
     gen = torch.Generator().manual_seed(2)
-    M = torch.randn(3, 3, 200, generator=gen)
+    M = torch.randn(3, 3, 200, generator=gen).to(device)
     M[:, 0] *= -1  # many negative determinants
     R, _ = pol.polar_rotation(M, tol=1e-15)
-    Rb = R.permute(2, 0, 1)
+    Rb = R.permute(2, 0, 1).cpu()
     assert torch.allclose(Rb @ Rb.transpose(1, 2), torch.eye(3).expand(200, 3, 3), atol=1e-12)
     assert torch.allclose(torch.linalg.det(Rb), torch.ones(200), atol=1e-12)
     # it maximizes tr(R^T M) over SO(3): no random rotation nearby does better
     best = (R * M).sum((0, 1))
     for _ in range(5):
-        Q = pol.matmul(R, pol.cayley(0.1 * torch.randn(3, 200, generator=gen)))
+        Q = pol.matmul(R, pol.cayley(0.1 * torch.randn(3, 200, generator=gen).to(device)))
         assert ((Q * M).sum((0, 1)) <= best + 1e-12).all()
 
 
-def test_polar_jvp_matches_finite_differences():
+def test_polar_jvp_matches_finite_differences(device):
     gen = torch.Generator().manual_seed(3)
     n = 300
     M = torch.eye(3)[:, :, None] + 0.4 * torch.randn(3, 3, n, generator=gen)
-    M = torch.where(pol.det(M) > 0.05, M, M + torch.eye(3)[:, :, None])
-    dM = torch.randn(3, 3, n, generator=gen)
+    M = torch.where(pol.det(M) > 0.05, M, M + torch.eye(3)[:, :, None]).to(device)
+    dM = torch.randn(3, 3, n, generator=gen).to(device)
     R, _ = pol.polar_rotation(M, tol=1e-15)
     Minv = pol.polar_differential_operator(R, M)
     eps = 1e-6
@@ -113,24 +114,24 @@ def test_polar_jvp_matches_finite_differences():
 
 
 # ------------------------------------------------------------------------------------------------ forward
-def test_identity_actuation_returns_rest_shape_with_bones_and_fixed_nodes():
+def test_identity_actuation_returns_rest_shape_with_bones_and_fixed_nodes(device):
     m, fixed = bar()
     gen = torch.Generator().manual_seed(4)
     W = bone_attachment(m, 12, gen)
     for kw in ({"fixed_nodes": fixed}, {"attachment": W}, {"fixed_nodes": fixed, "attachment": W}):
-        sim = ShapeTargetingSim(m, TIGHT, **kw)
-        A = torch.eye(3).expand(2, m.n_hexes, 8, 3, 3)
+        sim = ShapeTargetingSim(m, TIGHT, device=device, **kw)
+        A = torch.eye(3, device=device).expand(2, m.n_hexes, 8, 3, 3)
         x, info, _ = sim.forward(A)
         assert (x - sim.rest).abs().max() < 1e-10
         assert info.converged.all()
 
 
-def test_uniaxial_actuation_of_a_bar_gives_the_analytic_stretch():
+def test_uniaxial_actuation_of_a_bar_gives_the_analytic_stretch(device):
     """A = diag(a,1,1) with the x=0 face at rest: equilibrium x = (a X, Y, Z), energy 0."""
     m, fixed = bar((5, 2, 3))
-    sim = ShapeTargetingSim(m, TIGHT, fixed_nodes=fixed)
+    sim = ShapeTargetingSim(m, TIGHT, fixed_nodes=fixed, device=device)
     for a in (0.7, 1.3):
-        A = torch.eye(3).repeat(1, m.n_hexes, 8, 1, 1)
+        A = torch.eye(3, device=device).repeat(1, m.n_hexes, 8, 1, 1)
         A[..., 0, 0] = a
         x, info, _ = sim.forward(A)
         expect = sim.rest.clone()
@@ -139,30 +140,30 @@ def test_uniaxial_actuation_of_a_bar_gives_the_analytic_stretch():
         assert info.energy[0] < 1e-18
 
 
-def test_rigidly_moved_bone_carries_the_unactuated_tissue_rigidly():
+def test_rigidly_moved_bone_carries_the_unactuated_tissue_rigidly(device):
     """All nodes attached, A = I, bone targets rigidly transformed: the lattice follows the rigid motion."""
     m = box_lattice((2, 2, 2), 2.0)
     n = m.n_nodes
     W = sp.identity(n, format="csr")
-    sim = ShapeTargetingSim(m, TIGHT, attachment=W)
+    sim = ShapeTargetingSim(m, TIGHT, attachment=W, device=device)
     gen = torch.Generator().manual_seed(5)
-    Rm = random_rotations(1, gen)[:, :, 0]
-    t = torch.tensor([1.0, -2.0, 0.5])
+    Rm = random_rotations(1, gen)[:, :, 0].to(device)
+    t = torch.tensor([1.0, -2.0, 0.5], device=device)
     p = (sim.rest @ Rm.T + t)[None]
-    x, _, _ = sim.forward(torch.eye(3).expand(1, m.n_hexes, 8, 3, 3), p)
+    x, _, _ = sim.forward(torch.eye(3, device=device).expand(1, m.n_hexes, 8, 3, 3), p)
     assert (x[0] - p[0]).abs().max() < 1e-9
 
 
-def test_energy_gradient_matches_finite_differences():
+def test_energy_gradient_matches_finite_differences(device):
     m, fixed = bar()
     gen = torch.Generator().manual_seed(6)
     W = bone_attachment(m, 10, gen)
-    sim = ShapeTargetingSim(m, TIGHT, attachment=W, fixed_nodes=fixed)
-    A, p = sim._prepare(actuation(1, m.n_hexes, gen), sim.bone_rest[None] + 0.1)
-    x = sim.rest[None] + 0.05 * torch.randn(1, m.n_nodes, 3, generator=gen)
+    sim = ShapeTargetingSim(m, TIGHT, attachment=W, fixed_nodes=fixed, device=device)
+    A, p = sim._prepare(actuation(1, m.n_hexes, gen).to(device), sim.bone_rest[None] + 0.1)
+    x = sim.rest[None] + 0.05 * torch.randn(1, m.n_nodes, 3, generator=gen).to(device)
     x[:, fixed] = sim.rest[fixed]
     _, _, _, _, grad = sim.local_step(x, A, p)
-    d = torch.randn(1, sim.n_free, 3, generator=gen)
+    d = torch.randn(1, sim.n_free, 3, generator=gen).to(device)
     eps = 1e-6
     xp, xm = x.clone(), x.clone()
     xp[:, sim.free] += eps * d
@@ -171,17 +172,17 @@ def test_energy_gradient_matches_finite_differences():
     assert abs(float(fd) - float((grad * d).sum())) < 1e-7 * max(1.0, abs(float(fd)))
 
 
-def test_hessian_operator_matches_assembled_hessian_and_finite_differences():
+def test_hessian_operator_matches_assembled_hessian_and_finite_differences(device):
     m, fixed = bar((3, 2, 2))
     gen = torch.Generator().manual_seed(7)
-    sim = ShapeTargetingSim(m, TIGHT, fixed_nodes=fixed)
-    A = actuation(1, m.n_hexes, gen, 0.2)
+    sim = ShapeTargetingSim(m, TIGHT, fixed_nodes=fixed, device=device)
+    A = actuation(1, m.n_hexes, gen, 0.2).to(device)
     x, _, eq = sim.forward(A)
     sim._prepare_adjoint(eq)
-    v = torch.randn(1, sim.n_free, 3, generator=gen)
+    v = torch.randn(1, sim.n_free, 3, generator=gen).to(device)
     Hv = sim.hessian_apply(eq, v)
     Hs = sim.assemble_hessian(eq, 0)
-    np.testing.assert_allclose(Hs @ v[0].reshape(-1).numpy(), Hv[0].reshape(-1).numpy(), atol=1e-10)
+    np.testing.assert_allclose(Hs @ v[0].reshape(-1).cpu().numpy(), Hv[0].reshape(-1).cpu().numpy(), atol=1e-10)
     np.testing.assert_allclose((Hs - Hs.T).toarray(), 0.0, atol=1e-10)  # symmetric
     Ac, _ = sim._prepare(A, None)
     eps = 1e-6
@@ -192,25 +193,27 @@ def test_hessian_operator_matches_assembled_hessian_and_finite_differences():
     assert (fd - Hv).abs().max() < 1e-6
 
 
-def test_anderson_agrees_with_plain_pd_and_needs_fewer_iterations():
+def test_anderson_agrees_with_plain_pd_and_needs_fewer_iterations(device):
     m, fixed = bar((4, 3, 2))
     gen = torch.Generator().manual_seed(8)
-    A = actuation(3, m.n_hexes, gen, 0.2)
-    x_aa, info_aa, _ = ShapeTargetingSim(m, SimConfig(rtol=1e-10), fixed_nodes=fixed).forward(A)
-    x_pd, info_pd, _ = ShapeTargetingSim(m, SimConfig(rtol=1e-10, anderson=0), fixed_nodes=fixed).forward(A)
+    A = actuation(3, m.n_hexes, gen, 0.2).to(device)
+    x_aa, info_aa, _ = ShapeTargetingSim(m, SimConfig(rtol=1e-10), fixed_nodes=fixed, device=device).forward(A)
+    plain = ShapeTargetingSim(m, SimConfig(rtol=1e-10, anderson=0), fixed_nodes=fixed, device=device)
+    x_pd, info_pd, _ = plain.forward(A)
     assert (x_aa - x_pd).abs().max() < 1e-6
     assert (info_aa.iterations < info_pd.iterations).all()
     assert (info_aa.residual <= 1e-10).all()
 
 
-def test_warm_start_converges_faster_to_the_same_answer():
+def test_warm_start_converges_faster_to_the_same_answer(device):
     """From the solution of a 5%-perturbed field: same answer, fewer plain-PD iterations, and a warm start at
     the solution itself needs no iteration at all."""
     m, fixed = bar((10, 6, 3))
-    A = smooth_random_actuation(m, seed=1)
-    A_pert = smooth_random_actuation(m, seed=1, scale=1.05)
+    A = smooth_random_actuation(m, seed=1).to(device)
+    A_pert = smooth_random_actuation(m, seed=1, scale=1.05).to(device)
     for anderson in (0, 5):
-        sim = ShapeTargetingSim(m, SimConfig(rtol=1e-8, anderson=anderson, max_iter=5000), fixed_nodes=fixed)
+        cfg = SimConfig(rtol=1e-8, anderson=anderson, max_iter=5000)
+        sim = ShapeTargetingSim(m, cfg, fixed_nodes=fixed, device=device)
         x, info, _ = sim.forward(A)
         x_pert, _, _ = sim.forward(A_pert)
         x_w, info_w, _ = sim.forward(A, x0=x_pert)
@@ -221,23 +224,23 @@ def test_warm_start_converges_faster_to_the_same_answer():
         assert info_0.iterations[0] == 0
 
 
-def test_frames_are_independent_columns():
+def test_frames_are_independent_columns(device):
     m, fixed = bar()
     gen = torch.Generator().manual_seed(10)
-    A = actuation(3, m.n_hexes, gen, 0.15)
-    sim = ShapeTargetingSim(m, SimConfig(rtol=1e-11), fixed_nodes=fixed)
+    A = actuation(3, m.n_hexes, gen, 0.15).to(device)
+    sim = ShapeTargetingSim(m, SimConfig(rtol=1e-11), fixed_nodes=fixed, device=device)
     xb, _, _ = sim.forward(A)
     for t in range(3):
         xt, _, _ = sim.forward(A[t : t + 1])
         assert (xt[0] - xb[t]).abs().max() < 1e-8
 
 
-def test_non_convergence_names_the_frames():
+def test_non_convergence_names_the_frames(device):
     m, fixed = bar()
     gen = torch.Generator().manual_seed(11)
-    A = actuation(3, m.n_hexes, gen, 0.3)
-    A[1] = torch.eye(3)
-    sim = ShapeTargetingSim(m, SimConfig(max_iter=3, anderson=0), fixed_nodes=fixed)
+    A = actuation(3, m.n_hexes, gen, 0.3).to(device)
+    A[1] = torch.eye(3, device=device)
+    sim = ShapeTargetingSim(m, SimConfig(max_iter=3, anderson=0), fixed_nodes=fixed, device=device)
     with pytest.raises(ConvergenceError) as err:
         sim.forward(A)
     assert err.value.frames == [0, 2]
@@ -246,24 +249,27 @@ def test_non_convergence_names_the_frames():
         sim.forward(A)
 
 
-def test_unanchored_lattice_is_refused():
+def test_unanchored_lattice_is_refused(device):
     m = box_lattice((2, 2, 2), 1.0)
     with pytest.raises(ValueError, match="neither fixed nodes nor bone attachments"):
-        ShapeTargetingSim(m, SimConfig())
+        ShapeTargetingSim(m, SimConfig(), device=device)
 
 
 # ------------------------------------------------------------------------------------------------ backward
-def _layer_problem(seed, with_bones=True):
+def _layer_problem(seed, device, with_bones=True):
+    """A simulator on ``device`` and its inputs there (drawn on the CPU from the seed's generator)."""
     m, fixed = bar((3, 2, 2))
     gen = torch.Generator().manual_seed(seed)
     W = bone_attachment(m, 10, gen) if with_bones else None
-    sim = ShapeTargetingSim(m, TIGHT, attachment=W, fixed_nodes=None if with_bones else fixed)
+    sim = ShapeTargetingSim(m, TIGHT, attachment=W, fixed_nodes=None if with_bones else fixed, device=device)
     T = 2
     a6 = torch.zeros(T, m.n_hexes, 8, 6)
     a6[..., :3] = 1.0
-    a6 = a6 + 0.1 * torch.randn(a6.shape, generator=gen)
-    p = sim.bone_rest.expand(T, -1, -1) + 0.1 * torch.randn(T, 10, 3, generator=gen) if with_bones else None
-    target = torch.randn(T, m.n_nodes, 3, generator=gen)
+    a6 = (a6 + 0.1 * torch.randn(a6.shape, generator=gen)).to(device)
+    p = None
+    if with_bones:
+        p = sim.bone_rest.expand(T, -1, -1) + 0.1 * torch.randn(T, 10, 3, generator=gen).to(device)
+    target = torch.randn(T, m.n_nodes, 3, generator=gen).to(device)
     return sim, a6, p, target, gen
 
 
@@ -272,12 +278,12 @@ def _loss(sim, a6, p, target):
     return (x * target).sum() + 0.01 * (x**2).sum()
 
 
-def test_dL_dA_matches_finite_differences_in_6_dof():
-    sim, a6, p, target, gen = _layer_problem(12, with_bones=False)
+def test_dL_dA_matches_finite_differences_in_6_dof(device):
+    sim, a6, p, target, gen = _layer_problem(12, device, with_bones=False)
     a6.requires_grad_(True)
     _loss(sim, a6, p, target).backward()
     for _ in range(2):
-        d = torch.randn(a6.shape, generator=gen)
+        d = torch.randn(a6.shape, generator=gen).to(device)
         eps = 1e-4
         with torch.no_grad():
             fd = (_loss(sim, a6 + eps * d, p, target) - _loss(sim, a6 - eps * d, p, target)) / (2 * eps)
@@ -285,8 +291,8 @@ def test_dL_dA_matches_finite_differences_in_6_dof():
         assert abs(float(fd - an)) < 1e-6 * max(1.0, abs(float(fd))), (float(fd), float(an))
 
 
-def test_dL_dbone_targets_and_dL_dA_with_bones_match_finite_differences():
-    sim, a6, p, target, gen = _layer_problem(13)
+def test_dL_dbone_targets_and_dL_dA_with_bones_match_finite_differences(device):
+    sim, a6, p, target, gen = _layer_problem(13, device)
     a6.requires_grad_(True)
     p = p.clone().requires_grad_(True)
     stats = LayerStats()
@@ -294,7 +300,7 @@ def test_dL_dbone_targets_and_dL_dA_with_bones_match_finite_differences():
     ((x * target).sum() + 0.01 * (x**2).sum()).backward()
     assert stats.backward["fallbacks"] == 0 and stats.forward.converged.all()
     for var, grad in ((p, p.grad), (a6, a6.grad)):
-        d = torch.randn(var.shape, generator=gen)
+        d = torch.randn(var.shape, generator=gen).to(device)
         eps = 1e-4
         with torch.no_grad():
             args_p = [(a6, p + s * eps * d) if var is p else (a6 + s * eps * d, p) for s in (1, -1)]
@@ -302,16 +308,16 @@ def test_dL_dbone_targets_and_dL_dA_with_bones_match_finite_differences():
         assert abs(float(fd - (grad * d).sum())) < 1e-6 * max(1.0, abs(float(fd)))
 
 
-def test_direct_fallback_gives_the_same_adjoint():
-    sim, a6, p, target, gen = _layer_problem(14)
+def test_direct_fallback_gives_the_same_adjoint(device):
+    sim, a6, p, target, gen = _layer_problem(14, device)
     x, _, eq = sim.forward(sym_from6(a6.detach()), p)
-    g = torch.randn(x.shape, generator=gen)
+    g = torch.randn(x.shape, generator=gen).to(device)
     lam_cg, st = sim.adjoint(eq, g)
     assert st["fallbacks"] == 0
     lam_direct = sim._full_zero(torch.stack([sim._direct_adjoint(eq, t, g[t][sim.free]) for t in range(2)]))
     assert (lam_cg - lam_direct).abs().max() < 1e-9 * lam_direct.abs().max()
     sim_capped = ShapeTargetingSim(
-        sim.mesh, SimConfig(adjoint_max_iter=1, backend="cholespy"), attachment=sim_attachment(sim)
+        sim.mesh, SimConfig(adjoint_max_iter=1, backend="cholespy"), attachment=sim_attachment(sim), device=device
     )
     _, st2 = sim_capped.adjoint(eq, g)
     assert st2["fallbacks"] == 2
@@ -324,12 +330,16 @@ def sim_attachment(sim):
 
 
 @pytest.mark.parametrize("backend", ["cholespy", "superlu", "cholmod"])
-def test_backends_agree(backend):
+def test_backends_agree(backend, device):
+    """Every backend on the test device against cholespy on the CPU."""
+    if backend != "cholespy":
+        skip_unless_cpu(device, f"the {backend} backend")
     if backend == "cholmod":
         pytest.importorskip("sksparse.cholmod", reason="scikit-sparse (CHOLMOD) not installed")
     m, fixed = bar()
     gen = torch.Generator().manual_seed(15)
     A = actuation(1, m.n_hexes, gen)
     x_ref, _, _ = ShapeTargetingSim(m, SimConfig(rtol=1e-11, backend="cholespy"), fixed_nodes=fixed).forward(A)
-    x, _, _ = ShapeTargetingSim(m, SimConfig(rtol=1e-11, backend=backend), fixed_nodes=fixed).forward(A)
-    assert (x - x_ref).abs().max() < 1e-8
+    sim = ShapeTargetingSim(m, SimConfig(rtol=1e-11, backend=backend), fixed_nodes=fixed, device=device)
+    x, _, _ = sim.forward(A.to(device))
+    assert (x.cpu() - x_ref).abs().max() < 1e-8

@@ -345,7 +345,7 @@ class ShapeTargetingSim:
             xf = x[:, self.free]
             res = grad.flatten(1).norm(dim=1) / scale
             converged = (res <= cfg.rtol) | (res * scale <= self.gradient_floor)
-            iterations = torch.zeros(T, dtype=torch.int64)
+            iterations = torch.zeros(T, dtype=torch.int64, device=self.device)
             m = cfg.anderson
             dF_hist: list[torch.Tensor] = []
             dG_hist: list[torch.Tensor] = []
@@ -401,7 +401,7 @@ class ShapeTargetingSim:
                         grad[k],
                     )
                 xf, F, R, E, b, grad = x_new, Fn, Rn, En, bn, gradn
-                iterations += active.cpu().long()
+                iterations += active.long()
                 res = grad.flatten(1).norm(dim=1) / scale
                 if not bool(torch.isfinite(res).all()):
                     break
@@ -409,7 +409,7 @@ class ShapeTargetingSim:
             x = self._full(xf)
             res_c = res.cpu()
             info = SolveInfo(
-                iterations=iterations.numpy(),
+                iterations=iterations.cpu().numpy(),
                 residual=res_c.numpy(),
                 energy=E.cpu().numpy(),
                 converged=converged.cpu().numpy(),
@@ -471,7 +471,7 @@ class ShapeTargetingSim:
         rz = (r * z).flatten(1).sum(1)
         done = gnorm == 0
         failed = torch.zeros(T, dtype=torch.bool, device=gf.device)
-        its = torch.zeros(T, dtype=torch.int64)
+        its = torch.zeros(T, dtype=torch.int64, device=gf.device)
         for _ in range(self.config.adjoint_max_iter):
             if bool((done | failed).all()):
                 break
@@ -483,7 +483,7 @@ class ShapeTargetingSim:
             alpha = torch.where(act, rz / torch.where(pHp > 0, pHp, 1.0), 0.0)
             lam = lam + alpha[:, None, None] * pdir
             r = r - alpha[:, None, None] * Hp
-            its += act.cpu().long()
+            its += act.long()
             rel = r.flatten(1).norm(dim=1) / gnorm.clamp_min(1e-300)
             done = done | (act & (rel <= rtol))
             z = self._solve(r)
@@ -496,7 +496,7 @@ class ShapeTargetingSim:
         for t in fallback_frames:
             lam[t] = self._direct_adjoint(eq, t, gf[t])
         stats = {
-            "iterations": its.numpy(),
+            "iterations": its.cpu().numpy(),
             "fallbacks": len(fallback_frames),
             "fallback_frames": fallback_frames,
             "seconds": time.perf_counter() - t0,
