@@ -33,6 +33,44 @@ def test_stretch_of_an_affine_deformation_is_its_symmetric_factor(device):
     assert int(clamped.sum()) == 16  # every Gauss point has the 0.8 stretch
 
 
+def test_closed_form_stretch_equals_the_eigendecomposition_near_degenerate_and_clamped(device):
+    """polar.right_stretch against sqrt(F^T F) by eigh, on random F with singular values in [0.2, 5], near
+    rotations (stretches within 1e-7 of 1), with two equal stretches (where the cubic's roots are least
+    conditioned), and exactly a rotation; U^2 = F^T F; the clamped points of stretch_targets by eigh."""
+    from physface import polar as pol
+
+    gen = torch.Generator().manual_seed(5)
+    n = 3000
+
+    def rot(k):
+        return torch.linalg.qr(torch.randn(k, 3, 3, generator=gen, dtype=torch.float64))[0]
+
+    s = torch.exp(torch.empty(n, 3, dtype=torch.float64).uniform_(np.log(0.2), np.log(5.0), generator=gen))
+    s[:500] = 1 + 1e-7 * torch.randn(500, 3, generator=gen, dtype=torch.float64)
+    s[500:1000, 1] = s[500:1000, 0]
+    s[1000:1100] = 1.0
+    F = rot(n) @ torch.diag_embed(s) @ rot(n)
+    C = F.transpose(-1, -2) @ F
+    lam, Q = torch.linalg.eigh(C)
+    ref = (Q * lam.clamp_min(0).sqrt()[..., None, :]) @ Q.transpose(-1, -2)
+    U, sv = pol.right_stretch(F.permute(1, 2, 0).contiguous().to(device))
+    U, sv = U.permute(2, 0, 1).cpu(), sv.T.cpu()
+    assert (U - ref).abs().max() < 1e-12 and (U @ U - C).abs().max() < 1e-11 * C.abs().max()
+    ref_s = s.sort(-1).values
+    apart = torch.ones(n, dtype=torch.bool)
+    apart[500:1000] = False
+    assert (sv - ref_s)[apart].abs().max() < 1e-10  # random draws: some pairs come close
+    assert (sv - ref_s).abs().max() < 1e-6 * ref_s.max()  # two equal: each to sqrt(eps) x the spread, ...
+    # ... their sum and product to second order in that
+    assert (sv.prod(-1) / s.prod(-1) - 1).abs().max() < 1e-11 and (sv.sum(-1) - s.sum(-1)).abs().max() < 1e-11
+    # a bar stretched 6x along x: every Gauss point clamped to 5 there, the other axes untouched
+    mesh = box_lattice((2, 1, 1), 2.0)
+    x = mesh.nodes * np.array([6.0, 1.0, 0.9])
+    A, clamped = stretch_targets(mesh, torch.as_tensor(x, device=device)[None])
+    assert int(clamped.sum()) == 16
+    np.testing.assert_allclose(A.cpu().numpy(), np.broadcast_to(np.diag([5.0, 1.0, 0.9]), A.shape), atol=1e-12)
+
+
 @pytest.fixture(scope="module")
 def identity(device):
     """A box of tissue on a skull plate, deformed by a known smooth actuation (simulated on ``device``): captured

@@ -70,7 +70,9 @@ def hat(w: torch.Tensor) -> torch.Tensor:
 def sym_eigenvalues(C: torch.Tensor) -> torch.Tensor:
     """Eigenvalues (3,*b), ascending, of the symmetric (3,3,*b) C in closed form: the trigonometric solution of
     the characteristic cubic of ``C - tr(C)/3 I`` (Smith 1961). Their error is about eps times the spread of the
-    eigenvalues (bounded where two coincide: only the eigenvectors are ill-conditioned there)."""
+    eigenvalues where they are apart, and up to sqrt(eps) times it for two that nearly coincide (the cubic's roots
+    are ill-conditioned there, the eigenvalues are not); their sum is exact and their products err to second order
+    in that, so symmetric functions of all three, like right_stretch's invariants, stay accurate."""
     q = (C[0, 0] + C[1, 1] + C[2, 2]) / 3
     b0, b1, b2 = C[0, 0] - q, C[1, 1] - q, C[2, 2] - q
     c01, c02, c12 = C[0, 1], C[0, 2], C[1, 2]
@@ -86,7 +88,9 @@ def sym_eigenvalues(C: torch.Tensor) -> torch.Tensor:
 def right_stretch(F: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """``U = (F^T F)^(1/2)`` and the singular values s (3,*b), ascending, of (3,3,*b) F, in closed form: s from
     the eigenvalues of ``C = F^T F``, then ``U = (-C^2 + (i1^2 - i2) C + i1 i3 I) / (i1 i2 - i3)`` with the
-    invariants i of U (Hoger and Carlson 1984), well conditioned while no two singular values are near 0."""
+    invariants i of U (Hoger and Carlson 1984), well conditioned while no two singular values are near 0. U is
+    accurate to about eps; each s to about sqrt(eps) times their spread where two nearly coincide
+    (sym_eigenvalues)."""
     pairs = ((0, 0), (1, 1), (2, 2), (1, 2), (0, 2), (0, 1))
     c = [F[0, a] * F[0, b] + F[1, a] * F[1, b] + F[2, a] * F[2, b] for a, b in pairs]  # C's 6 components
     C = torch.stack([c[0], c[5], c[4], c[5], c[1], c[3], c[4], c[3], c[2]]).reshape(F.shape)
