@@ -131,14 +131,14 @@ def basis_weights(basis: torch.Tensor, targets: torch.Tensor, chunk: int = 64) -
     """Each frame's least-squares weights (T,R) float32 of the basis rows (R,n,6) against its inverted actuation
     ``targets`` (T,n,6), in the Frobenius norm of the 3x3 actuations, and the rows' Gram matrix (R,R) float64 in
     that norm (the metric of KernelMixing.fit)."""
-    from .train import SYM6_WEIGHTS
+    from .train import sym6_weights
 
-    w = torch.tensor(SYM6_WEIGHTS, dtype=torch.float64, device=basis.device).sqrt()
-    B = (basis.double() * w).reshape(len(basis), -1)
+    w = sym6_weights(basis.shape[1], torch.float64, basis.device)
+    B = basis.double().reshape(len(basis), -1) * w
     gram = B @ B.T
     G = gram + 1e-9 * gram.diagonal().mean() * torch.eye(len(gram), dtype=gram.dtype, device=gram.device)
     out = []
     for s in range(0, len(targets), chunk):
-        t = (targets[s : s + chunk].to(basis.device).double() * w).reshape(len(targets[s : s + chunk]), -1)
+        t = targets[s : s + chunk].to(basis.device).double().flatten(1) * w
         out.append(torch.linalg.solve(G, B @ t.T).T)
     return torch.cat(out).to(torch.float32), gram

@@ -340,6 +340,11 @@ class _Prepared:
 SYM6_WEIGHTS = (1.0, 1.0, 1.0, 2.0, 2.0, 2.0)
 
 
+def sym6_weights(n: int, dtype=torch.float32, device=None) -> torch.Tensor:
+    """The square roots of SYM6_WEIGHTS repeated for n points: (n*6,), to scale flattened (..., n, 6) rows."""
+    return torch.tensor(SYM6_WEIGHTS, dtype=dtype, device=device).sqrt().repeat(n)
+
+
 def actuation_targets(mesh, x: np.ndarray, R: torch.Tensor | None, cfg: TrainConfig, chunk: int = 16):
     """Regression targets of the physics-informed start: (T,n,6) float32 ``A* - I`` at the query points, in the
     frame the network answers in (``R A* R^T`` with the warp, Eq. 3 inverted; on R's device), and the count of
@@ -398,9 +403,10 @@ def frame_components(basis: torch.Tensor, targets: torch.Tensor, J: int, name: s
     if J > T:
         raise InputError(None, f"identity {name}: basis_components = {J} needs at least as many training frames, "
                                f"it has {T}")  # fmt: skip
-    w = torch.tensor(SYM6_WEIGHTS, dtype=torch.float32, device=targets.device).sqrt()
-    X = (targets * w).reshape(T, -1)  # (T, n*6)
-    B = (basis.to(targets) * w).reshape(len(basis), -1)  # (K, n*6)
+    # the weights repeated along the flattened rows: a broadcast of (6,) over (T,n,6) ran up to 25x slower here
+    w = sym6_weights(targets.shape[1], torch.float32, targets.device)
+    X = targets.reshape(T, -1) * w  # (T, n*6)
+    B = basis.to(targets).reshape(len(basis), -1) * w  # (K, n*6)
     G = (B @ B.T).double()
     G = G + 1e-9 * G.diagonal().mean() * torch.eye(len(G), dtype=G.dtype, device=G.device)
     C = (B @ X.T).double()  # (K,T)
@@ -410,7 +416,7 @@ def frame_components(basis: torch.Tensor, targets: torch.Tensor, J: int, name: s
     order = torch.argsort(lam, descending=True)[:J]
     V = V[:, order]  # (T,J)
     P = (X.T @ V.to(X)) - B.T @ (proj @ V).to(X)  # (n*6, J): the residuals' components, |P_j| = sqrt(lambda_j)
-    P = (P.T / T**0.5).reshape(J, -1, 6) / w
+    P = ((P.T / T**0.5) / w).reshape(J, -1, 6)
     total = float(gram.trace())
     log.info("identity %s: %d components of what its expressions miss in %d training frames (%.1f%% of that, "
              "which is %.1f%% of the actuations)", name, J, T, 100 * float(lam[order].sum()) / max(total, 1e-30),
