@@ -145,16 +145,11 @@ def run_size(name: str, plain_cap: int, anderson: int) -> dict:
     return out
 
 
-def _sync(device: torch.device) -> None:
-    if device.type == "cuda":
-        torch.cuda.synchronize(device)
-
-
 def run_device(name: str, device: torch.device, anderson: int) -> tuple[dict, torch.Tensor]:
     """The box's simulator on ``device`` (the default backend there): set-up with the factorization, forward to a
     relative gradient norm of 1e-6 from rest (first and second call) and warm-started, the adjoint to 1e-6 with
     the parameter gradients. Returns the figures and the solution (on the CPU)."""
-    from fields import box_problem
+    from fields import box_problem, synchronize
     from physface.actuation import smooth_random_actuation
     from physface.sim import ShapeTargetingSim, SimConfig
 
@@ -164,20 +159,20 @@ def run_device(name: str, device: torch.device, anderson: int) -> tuple[dict, to
         out["gpu"] = torch.cuda.get_device_name(device)
         torch.cuda.reset_peak_memory_stats(device)
     cfg = SimConfig(rtol=1e-6, adjoint_rtol=1e-6, anderson=anderson, max_iter=5000)
-    _sync(device)
+    synchronize(device)
     t0 = time.perf_counter()
     sim = ShapeTargetingSim(mesh, cfg, fixed_nodes=fixed, device=device)
-    _sync(device)
+    synchronize(device)
     out.update(setup_s=time.perf_counter() - t0, backend=sim.factor.backend, factor_s=sim.factor.factor_seconds)
     A = smooth_random_actuation(mesh, seed=0).to(device)
     A_pert = smooth_random_actuation(mesh, seed=0, scale=1.05).to(device)
     t0 = time.perf_counter()
     sim.forward(A)  # first call: also pays for first-touch memory (and kernel loading on a GPU)
-    _sync(device)
+    synchronize(device)
     out["forward_first_call_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     x, info, eq = sim.forward(A)
-    _sync(device)
+    synchronize(device)
     out["forward"] = {
         "seconds": time.perf_counter() - t0,
         "iterations": int(info.iterations[0]),
@@ -187,27 +182,27 @@ def run_device(name: str, device: torch.device, anderson: int) -> tuple[dict, to
         "safeguard_rejections": info.safeguard_rejections,
     }
     xp, _, _ = sim.forward(A_pert)
-    _sync(device)
+    synchronize(device)
     t0 = time.perf_counter()
     xw, infow, _ = sim.forward(A, x0=xp)
-    _sync(device)
+    synchronize(device)
     out["warm"] = {
         "seconds": time.perf_counter() - t0,
         "iterations": int(infow.iterations[0]),
         "max_diff_mm": float((xw - x).abs().max()),
     }
     g = torch.randn(x.shape, dtype=x.dtype, generator=torch.Generator().manual_seed(0)).to(device)
-    _sync(device)
+    synchronize(device)
     t0 = time.perf_counter()
     lam, st = sim.adjoint(eq, g)
-    _sync(device)
+    synchronize(device)
     out["backward"] = {
         "seconds": time.perf_counter() - t0,
         "cg_iterations": int(st["iterations"][0]),
         "fallbacks": st["fallbacks"],
     }
     sim.parameter_gradients(eq, lam)
-    _sync(device)
+    synchronize(device)
     out["backward"]["with_parameter_gradients_s"] = time.perf_counter() - t0
     if device.type == "cuda":
         out["peak_gpu_mb"] = torch.cuda.max_memory_allocated(device) / 2**20

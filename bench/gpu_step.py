@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 import torch
 import yaml
+from fields import synchronize  # bench/, beside this script
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -81,28 +82,23 @@ def train_config(steps: int):
     return TrainConfig.from_dict(over)
 
 
-def _sync(device: torch.device) -> None:
-    if device.type == "cuda":
-        torch.cuda.synchronize(device)
-
-
 def time_device(identities, cfg, device: torch.device, steps: int) -> dict:
     from physface.train import Trainer
 
-    _sync(device)
+    synchronize(device)
     t0 = time.perf_counter()
     tr = Trainer(identities, cfg, device=device)
-    _sync(device)
+    synchronize(device)
     out = {"device": str(device), "setup_s": time.perf_counter() - t0, "backend": tr.ids[0].sim.factor.backend}
     if device.type == "cuda":
         out["gpu"] = torch.cuda.get_device_name(device)
         torch.cuda.reset_peak_memory_stats(device)
     records, walls = [], []
     for _ in range(steps + 1):  # the first one warms up (allocations, kernels' first launch)
-        _sync(device)
+        synchronize(device)
         t1 = time.perf_counter()
         rec = tr.train_step()
-        _sync(device)
+        synchronize(device)
         walls.append(time.perf_counter() - t1)
         records.append(rec)
     keys = ("seconds_sim_forward", "seconds_sim_backward", "seconds_network", "pd_iterations")

@@ -125,11 +125,12 @@ def fit_lattice(mesh: HexMesh, W_face: sp.spmatrix, bones: BoneAttachment | None
             "inverted": inverted}  # fmt: skip
 
 
-def deformation_gradients(mesh: HexMesh, x: torch.Tensor) -> torch.Tensor:
-    """Deformation gradients (T,H,8,3,3) at the Gauss points of lattice nodes x (T,N,3) [mm]."""
+def deformation_gradients(mesh: HexMesh, x: torch.Tensor, components: bool = False) -> torch.Tensor:
+    """Deformation gradients (T,H,8,3,3) at the Gauss points of lattice nodes x (T,N,3) [mm]; with
+    ``components``, in polar's component layout (3,3,T,H,8)."""
     D = torch.as_tensor(gauss_gradients(mesh.spacing), dtype=x.dtype, device=x.device)  # (8 q, 3 j, 8 k)
     X = x[:, torch.as_tensor(mesh.hexes, device=x.device)]  # (T,H,8 k,3 c)
-    return torch.einsum("thkc,qjk->thqcj", X, D)
+    return torch.einsum("thkc,qjk->cjthq" if components else "thkc,qjk->thqcj", X, D)
 
 
 def stretch_targets(mesh: HexMesh, x: torch.Tensor, min_stretch: float = 0.2, max_stretch: float = 5.0):
@@ -145,9 +146,7 @@ def stretch_components(mesh: HexMesh, x: torch.Tensor, min_stretch: float = 0.2,
 
     In closed form (polar.right_stretch), with an eigendecomposition only for the points whose stretches are
     clamped."""
-    D = torch.as_tensor(gauss_gradients(mesh.spacing), dtype=x.dtype, device=x.device)  # (8 q, 3 j, 8 k)
-    X = x[:, torch.as_tensor(mesh.hexes, device=x.device)]  # (T,H,8 k,3 c)
-    F = torch.einsum("thkc,qjk->cjthq", X, D).reshape(3, 3, -1)
+    F = deformation_gradients(mesh, x, components=True).reshape(3, 3, -1)
     A, s = pol.right_stretch(F)
     out = ((s < min_stretch) | (s > max_stretch)).any(0)
     idx = out.nonzero().squeeze(1)

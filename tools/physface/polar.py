@@ -85,23 +85,38 @@ def sym_eigenvalues(C: torch.Tensor) -> torch.Tensor:
     return torch.stack([lo, 3 * q - hi - lo, hi])
 
 
+#: the independent entries (xx, yy, zz, yz, xz, xy) of a symmetric 3x3, in layer.sym_from6's order
+SYM6 = ((0, 0), (1, 1), (2, 2), (1, 2), (0, 2), (0, 1))
+#: the 9 entries (row-major) of a symmetric 3x3 as indices into SYM6
+SYM6_FULL = (0, 5, 4, 5, 1, 3, 4, 3, 2)
+
+
+def sym6_product(X: list, Y: list) -> list:
+    """``X Y`` as its 6 components (SYM6) for symmetric X, Y given as 6 components each, that commute (so that
+    their product is symmetric): elementwise arithmetic on the components' arrays."""
+    e = SYM6_FULL
+    return [X[e[3 * a]] * Y[e[b]] + X[e[3 * a + 1]] * Y[e[3 + b]] + X[e[3 * a + 2]] * Y[e[6 + b]] for a, b in SYM6]
+
+
+def sym6_matrix(X: list) -> torch.Tensor:
+    """6 components (SYM6) of shape b -> the symmetric matrices (3,3,*b)."""
+    return torch.stack([X[i] for i in SYM6_FULL]).reshape(3, 3, *X[0].shape)
+
+
 def right_stretch(F: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """``U = (F^T F)^(1/2)`` and the singular values s (3,*b), ascending, of (3,3,*b) F, in closed form: s from
     the eigenvalues of ``C = F^T F``, then ``U = (-C^2 + (i1^2 - i2) C + i1 i3 I) / (i1 i2 - i3)`` with the
     invariants i of U (Hoger and Carlson 1984), well conditioned while no two singular values are near 0. U is
     accurate to about eps; each s to about sqrt(eps) times their spread where two nearly coincide
     (sym_eigenvalues)."""
-    pairs = ((0, 0), (1, 1), (2, 2), (1, 2), (0, 2), (0, 1))
-    c = [F[0, a] * F[0, b] + F[1, a] * F[1, b] + F[2, a] * F[2, b] for a, b in pairs]  # C's 6 components
-    C = torch.stack([c[0], c[5], c[4], c[5], c[1], c[3], c[4], c[3], c[2]]).reshape(F.shape)
-    s = sym_eigenvalues(C).clamp_min(0).sqrt()
+    c = [F[0, a] * F[0, b] + F[1, a] * F[1, b] + F[2, a] * F[2, b] for a, b in SYM6]  # C's 6 components
+    s = sym_eigenvalues(sym6_matrix(c)).clamp_min(0).sqrt()
     i1 = s[0] + s[1] + s[2]
     i2 = s[0] * s[1] + s[0] * s[2] + s[1] * s[2]
     i3 = s[0] * s[1] * s[2]
     lin, diag, den = i1 * i1 - i2, i1 * i3, i1 * i2 - i3
-    u = [(lin * C[a, b] - (C[a, 0] * C[0, b] + C[a, 1] * C[1, b] + C[a, 2] * C[2, b]) + (diag if a == b else 0)) / den
-         for a, b in pairs]  # fmt: skip
-    return torch.stack([u[0], u[5], u[4], u[5], u[1], u[3], u[4], u[3], u[2]]).reshape(F.shape), s
+    u = [(lin * ci - c2 + (diag if k < 3 else 0)) / den for k, (ci, c2) in enumerate(zip(c, sym6_product(c, c)))]
+    return sym6_matrix(u), s
 
 
 def _svd_rotation(M: torch.Tensor) -> torch.Tensor:

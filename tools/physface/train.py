@@ -354,13 +354,14 @@ def actuation_targets(mesh, x: np.ndarray, R: torch.Tensor | None, cfg: TrainCon
 
     out, clamped = [], 0
     device = "cpu" if R is None else R.device
-    Rc = None if R is None else R.to(torch.float64).permute(1, 2, 0)[:, :, None]  # (3,3,1,n)
+    dtype = torch.as_tensor(x[:1]).dtype  # the rotation in the lattices' dtype, converted once
+    Rc = None if R is None else R.to(dtype).permute(1, 2, 0)[:, :, None]  # (3,3,1,n)
     for s in range(0, len(x), chunk):
         xs = torch.as_tensor(x[s : s + chunk], device=device)
         A, c = stretch_components(mesh, xs, cfg.fit_min_stretch, cfg.fit_max_stretch)  # (3,3,t,n)
         if Rc is not None:
-            A = pol.matmul(pol.matmul(Rc.to(A.dtype), A), pol.transpose(Rc.to(A.dtype)))
-        six = torch.stack([A[0, 0] - 1, A[1, 1] - 1, A[2, 2] - 1, A[1, 2], A[0, 2], A[0, 1]], -1)
+            A = pol.matmul(pol.matmul(Rc, A), pol.transpose(Rc))
+        six = torch.stack([A[a, b] - float(a == b) for a, b in pol.SYM6], -1)
         out.append(six.to(torch.float32))
         clamped += int(c.sum())
     return torch.cat(out), clamped

@@ -239,23 +239,19 @@ def sym_expm(S):
     torch.linalg.matrix_exp to about 1e-15 relative, several times faster on many small matrices."""
     import torch
 
-    pairs = ((0, 0), (1, 1), (2, 2), (1, 2), (0, 2), (0, 1))
-    full = (0, 5, 4, 5, 1, 3, 4, 3, 2)  # the 3x3 entries (row-major) as indices of the 6 components
-
-    def mul(X, Y):  # product of two commuting symmetric matrices, as 6 components
-        return [sum(X[full[3 * a + k]] * Y[full[3 * k + b]] for k in range(3)) for a, b in pairs]
+    from ..polar import SYM6, sym6_matrix, sym6_product
 
     norm = float(S.square().sum((-1, -2)).sqrt().max()) if S.numel() else 0.0
     squarings = max(0, math.ceil(math.log2(norm / _EXPM_NORM))) if norm > _EXPM_NORM else 0
-    T = [S[..., a, b] / 2.0**squarings for a, b in pairs]
+    T = [S[..., a, b] / 2.0**squarings for a, b in SYM6]
     one = torch.ones_like(T[0])
     X = [one + T[i] / _EXPM_DEGREE if i < 3 else T[i] / _EXPM_DEGREE for i in range(6)]  # Horner, innermost
     for k in range(_EXPM_DEGREE - 1, 0, -1):
-        P = mul(T, X)
+        P = sym6_product(T, X)
         X = [(one if i < 3 else 0.0) + P[i] / k for i in range(6)]
     for _ in range(squarings):
-        X = mul(X, X)
-    return torch.stack([X[i] for i in full], -1).reshape(S.shape)
+        X = sym6_product(X, X)
+    return sym6_matrix(X).movedim((0, 1), (-2, -1)).contiguous()
 
 
 def polar_rotation(J: np.ndarray) -> np.ndarray:
