@@ -29,7 +29,7 @@ voxelize:
   shell_depth_mm: null            # limit tissue to a shell under the skin (null: the whole volume)
   min_bone_inside_fraction: 0.5   # refuse a bone with fewer of its vertices inside the face
   winding_threshold: 0.5          # inside = generalized winding number above this
-  unanchored: drop                # tissue pieces touching no bone: drop them (a warning counts them) or keep them
+  unanchored: drop                # tissue pieces no bone holds (at fewer than 3 points off a line): drop them (a warning counts them) or keep them
 
 simulate:
   mu: 1.0                         # shape-targeting stiffness

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 from click.testing import CliRunner
 from conftest import box_surface, concat_surfaces, make_two_blocks
 from physface.cli import main
@@ -289,10 +290,11 @@ def test_ict_head_with_artisynth_bones():
     assert 20_000 < report.n_cells < 120_000, msg
     assert report.n_virtual_copies > 0, msg
     assert err[f.attached].max() < 1e-6, msg
-    assert n_clamped <= 0.001 * len(f.hex), msg
-    # most of the lattice is one piece; a few slivers at bones and the open neck stay apart
-    sizes = np.bincount(hexmesh.components()[1])
-    assert sizes.max() > 0.95 * report.n_hexes, msg
+    # the skin vertices in the single-hex slivers that a bone vertex alone held (they turned freely about it) are
+    # clamped onto the kept lattice: 22 of 14062
+    assert n_clamped <= 0.002 * len(f.hex), msg
+    # one piece: the slivers at the bones and the open neck are held or dropped
+    assert report.n_components == 1 and report.n_unanchored_pieces > 0, msg
     # bones cross the mouth cavity: a part of them lies outside the tissue, the rest is attached
     for name in ("skull", "mandible"):
         r = report.surfaces[name]
@@ -315,7 +317,7 @@ def test_tissue_that_no_bone_holds_is_dropped_or_refused_by_the_simulator(caplog
                                      paths={"face": "two.obj"})  # fmt: skip
     assert (report.n_hexes, report.n_components, report.n_unanchored_pieces, report.n_unanchored_hexes) == \
         (26, 1, 1, 27)  # fmt: skip  (the bone fills the middle cell of the kept block)
-    assert "two.obj: dropped 1 of 2 pieces of tissue (27 hexes; largest 27) that touch no bone (skull)" in caplog.text
+    assert "two.obj: dropped 1 of 2 pieces of tissue (27 hexes; largest 27) that no bone (skull) holds" in caplog.text
     f = emb["face"]
     Vb = concat_surfaces(a, b)[0]
     assert f.attached[: len(a[0])].all() and not f.attached[len(a[0]) :].any()  # the dropped block's vertices
@@ -330,11 +332,74 @@ def test_tissue_that_no_bone_holds_is_dropped_or_refused_by_the_simulator(caplog
                                      VoxelizeConfig(spacing_mm=2.0, unanchored="keep"),
                                      paths={"face": "two.obj"})  # fmt: skip
     assert (report.n_components, report.n_unanchored_pieces, report.n_unanchored_hexes) == (2, 1, 27)
-    assert "two.obj: 1 of 2 pieces of tissue (27 hexes; largest 27) touch no bone (skull)" in caplog.text
+    assert "two.obj: 1 of 2 pieces of tissue (27 hexes; largest 27) are held by no bone (skull)" in caplog.text
     with pytest.raises(SingularLattice, match="1 of 2 lattice pieces have neither fixed nodes nor bone"):
         ShapeTargetingSim(mesh, attachment=BoneAttachment.from_embedding(mesh, emb).W)
     _, _, report = voxelize(a, bone, None, VoxelizeConfig(spacing_mm=2.0))
     assert (report.n_components, report.n_unanchored_pieces) == (1, 0)
+
+
+@pytest.mark.parametrize("held", [False, True])
+def test_a_piece_the_bones_hold_at_one_point_turns_freely_and_is_dropped(held, caplog):
+    """Two blocks of tissue, the skull inside one. The mandible is a long tetrahedron whose base lies in that block
+    and whose apex lies in the other block: the only bone point there. The bones hold their embedded vertices by
+    springs and the shape-targeting energy is blind to rotations, so that block turns freely about the apex: the
+    exact Hessian has three zero eigenvalues, which stall the adjoint's conjugate gradients. voxelize drops the
+    block (a warning counts it); with a 3 mm mandible box inside it instead, it is held and kept."""
+    from physface.sim import ShapeTargetingSim
+    from physface.simulate import BoneAttachment
+
+    a = box_surface((6.0, 6.0, 6.0))
+    b = box_surface((6.0, 6.0, 6.0), corner=(20.0, 0.0, 0.0))
+    skull = box_surface((2.0, 2.0, 2.0), corner=(2.0, 2.0, 2.0))
+    if held:
+        mandible = box_surface((3.0, 3.0, 3.0), corner=(21.5, 1.5, 1.5))
+    else:
+        tet = np.array([[1.0, 1.0, 4.5], [5.0, 1.0, 4.5], [3.0, 5.0, 4.5], [23.1, 3.1, 3.1]])
+        mandible = (tet, np.array([[0, 2, 1], [0, 1, 3], [1, 2, 3], [2, 0, 3]]))
+
+    def smallest_eigenvalues(mesh, emb):
+        bones = BoneAttachment.from_embedding(mesh, emb)
+        sim = ShapeTargetingSim(mesh, attachment=bones.W)
+        A = torch.eye(3, dtype=torch.float64).expand(1, mesh.n_hexes, 8, 3, 3)
+        _, _, eq = sim.forward(A, torch.as_tensor(bones.rest)[None], x0=sim.rest[None])
+        return np.linalg.eigvalsh(sim.assemble_hessian(eq, 0).toarray())[:4]
+
+    with caplog.at_level("WARNING"):
+        mesh, emb, report = voxelize(concat_surfaces(a, b), skull, mandible, VoxelizeConfig(spacing_mm=2.0),
+                                     paths={"face": "two.obj"})  # fmt: skip
+    if held:
+        assert (report.n_components, report.n_unanchored_pieces) == (2, 0), report
+        assert smallest_eigenvalues(mesh, emb)[0] > 1e-2
+        return
+    assert (report.n_components, report.n_unanchored_pieces, report.n_unanchored_hexes) == (1, 1, 27), report
+    assert "two.obj: dropped 1 of 2 pieces of tissue (27 hexes; largest 27) that no bone (skull, mandible) holds" \
+        in caplog.text  # fmt: skip
+    assert smallest_eigenvalues(mesh, emb)[0] > 1e-2
+    mesh, emb, report = voxelize(concat_surfaces(a, b), skull, mandible,
+                                 VoxelizeConfig(spacing_mm=2.0, unanchored="keep"))  # fmt: skip
+    assert (report.n_components, report.n_unanchored_pieces) == (2, 1)
+    lo = smallest_eigenvalues(mesh, emb)
+    assert np.abs(lo[:3]).max() < 1e-9 and lo[3] > 1e-2, lo  # the block's three free rotations about the apex
+
+
+def test_face_connected_pieces():
+    """Hexes sharing a face are one piece; sharing only an edge or a node, they are one piece through nodes and two
+    through faces."""
+    from physface.lattice import HexMesh
+
+    cube = np.array([[i, j, k] for k in (0, 1) for j in (0, 1) for i in (0, 1)], np.float64)
+    for shift, faces in (((1, 0, 0), 1), ((1, 1, 0), 2), ((1, 1, 1), 2)):
+        nodes, index = np.concatenate([cube, cube + shift]), {}
+        keys = [tuple(p) for p in nodes]
+        ids = np.array([index.setdefault(k, len(index)) for k in keys])
+        uniq = np.array(list(index))
+        mesh = HexMesh(nodes=uniq, hexes=ids.reshape(2, 8), spacing=1.0, origin=np.zeros(3),
+                       ijk=np.array([[0, 0, 0], shift]))  # fmt: skip
+        assert mesh.components()[0] == 1
+        assert mesh.components(through="face")[0] == faces
+    with pytest.raises(ValueError, match="through must be node or face"):
+        mesh.components(through="edge")
 
 
 def test_a_virtual_copy_cut_off_in_its_cell_is_merged_into_the_anchored_copy():

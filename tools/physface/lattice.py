@@ -102,15 +102,23 @@ class HexMesh:
         w = trilinear_weights(GAUSS_POINTS)  # (8 gauss, 8 corners)
         return np.einsum("qk,hkc->hqc", w, self.nodes[self.hexes])
 
-    def components(self) -> tuple[int, np.ndarray]:
-        """Connected pieces of the lattice (hexes sharing a node): (count, (H,) label per hex)."""
+    def components(self, through: str = "node") -> tuple[int, np.ndarray]:
+        """Connected pieces of the lattice: (count, (H,) label per hex). ``through`` "node": hexes sharing a node
+        are connected; "face": only hexes sharing a face (4 nodes). A face-connected piece that meets the rest
+        by an edge or a node alone turns freely about it (the shape-targeting energy does not change)."""
         import scipy.sparse as sp
         from scipy.sparse.csgraph import connected_components
 
+        if through not in ("node", "face"):
+            raise ValueError(f"through must be node or face, got {through!r}")
         H = self.n_hexes
         rows = np.repeat(np.arange(H), 8)
         inc = sp.csr_matrix((np.ones(8 * H), (rows, self.hexes.ravel())), shape=(H, self.n_nodes))
-        n, labels = connected_components(inc @ inc.T, directed=False)
+        shared = (inc @ inc.T).tocsr()
+        if through == "face":
+            shared.data = (shared.data >= 4).astype(np.float64)
+            shared.eliminate_zeros()
+        n, labels = connected_components(shared, directed=False)
         return n, labels
 
     def to_npz(self, path, extra: dict | None = None) -> None:

@@ -37,7 +37,7 @@ from . import polar as pol
 from .config import build_config
 from .io import InputError
 from .lattice import HexMesh, gauss_gradients
-from .linsolve import Factor
+from .linsolve import Factor, cholmod_available
 
 log = logging.getLogger("physface.sim")
 
@@ -528,10 +528,23 @@ class ShapeTargetingSim:
         return Hel[free_dof][:, free_dof].tocsr()
 
     def _direct_adjoint(self, eq: Equilibrium, t: int, gf: torch.Tensor) -> torch.Tensor:
+        """Frame t's adjoint by a direct solve of its assembled Hessian: CHOLMOD's Cholesky factorization where it
+        is installed and the Hessian is positive definite (3.5 s against SuperLU's 43 s on a 33k-DOF head
+        lattice), else SuperLU (an indefinite Hessian: an equilibrium that is not a minimum)."""
         from scipy.sparse.linalg import splu
 
-        Hs = self.assemble_hessian(eq, t)
-        sol = splu(Hs.tocsc()).solve(gf.reshape(-1).cpu().numpy())
+        Hs = self.assemble_hessian(eq, t).tocsc()
+        b = gf.reshape(-1).cpu().numpy()
+        sol = None
+        if cholmod_available():
+            from sksparse.cholmod import CholmodNotPositiveDefiniteError, cholesky
+
+            try:
+                sol = cholesky(Hs)(b)
+            except CholmodNotPositiveDefiniteError:
+                log.debug("adjoint: frame %d's Hessian is not positive definite; SuperLU instead", t)
+        if sol is None:
+            sol = splu(Hs).solve(b)
         return torch.as_tensor(sol, dtype=self.dtype, device=self.device).reshape(-1, 3)
 
     def parameter_gradients(self, eq: Equilibrium, lam: torch.Tensor, p_given: bool = True):

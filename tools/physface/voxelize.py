@@ -65,7 +65,8 @@ class VoxelizeConfig:
     winding_threshold: float = 0.5
     """A point is inside a surface when its generalized winding number exceeds this value."""
     unanchored: str = "drop"
-    """Pieces of tissue that touch no bone (slivers and islands of a real head): ``drop`` them from the lattice
+    """Pieces of tissue (hexes connected through shared faces) that no bone holds, touching none or at fewer than
+    three points off one line (slivers and islands of a real head): ``drop`` them from the lattice
     (a warning counts them; their surface vertices are clamped to the nearest kept hex), or ``keep`` them for
     fixed nodes to hold (``simulate --fixed``; a simulation with bones alone is singular with them)."""
 
@@ -116,7 +117,7 @@ class VoxelizeReport:
     n_merged_pieces: int = 0
     """virtual copies cut off from every bone, merged back into an anchored copy of their cell"""
     n_unanchored_pieces: int = 0
-    """pieces of tissue that touch no bone (left for fixed nodes to hold; a simulation with bones alone refuses)"""
+    """pieces of tissue that no bone holds (left for fixed nodes to hold, or dropped: VoxelizeConfig.unanchored)"""
     n_unanchored_hexes: int = 0
     """hexes in those pieces"""
 
@@ -504,7 +505,7 @@ class _Pieces:
     n_merged: int
     """virtual copies cut off from every bone merged into an anchored copy of their cell"""
     unanchored: tuple[int, int]
-    """pieces of tissue that touch no bone and their hexes (dropped or kept)"""
+    """pieces of tissue that no bone holds and their hexes (dropped or kept)"""
 
 
 def _read_surfaces(
@@ -796,8 +797,9 @@ def _anchored_pieces(
     """The pieces (components of the graph ``E`` restricted to each cell), one hex each, held by the bones.
 
     With bones, a virtual copy cut off from every bone is merged into an anchored copy of its cell (repeatedly);
-    pieces of tissue that touch no bone even then are dropped (``unanchored_mode`` ``drop``) or kept, with a
-    warning. Raises InputError (naming ``face_path``, after closing the progress ``bar``) when there is no tissue.
+    pieces of tissue (hexes connected through shared faces) that no bone holds even then (:func:`_held`) are
+    dropped (``unanchored_mode`` ``drop``) or kept, with a warning. Raises InputError (naming ``face_path``, after
+    closing the progress ``bar``) when there is no tissue.
     """
     n_graph = len(graph.node_cell)
     intra = graph.node_cell[E[:, 0]] == graph.node_cell[E[:, 1]]
@@ -817,10 +819,14 @@ def _anchored_pieces(
             break
         # a virtual copy cut off from every bone (a sliver of tissue split off by the surface, linked to no
         # neighbour) makes the quasi-static problem singular: merge it into an anchored copy of its cell
-        anchored_hexes = np.concatenate([piece[vp_offset[n] + np.flatnonzero(vp_valid[n])] for n in bones])
-        n_lc, lc = hexmesh.components()
-        anchored = np.zeros(n_lc, bool)
-        anchored[lc[anchored_hexes[anchored_hexes >= 0]]] = True
+        # (pieces by shared faces: one hanging from the rest by an edge or a node turns freely about it, and its
+        # Hessian's zero modes stall the adjoint's conjugate gradients)
+        idx = {n: np.flatnonzero(vp_valid[n]) for n in bones}
+        anchored_hexes = np.concatenate([piece[vp_offset[n] + idx[n]] for n in bones])
+        points = np.concatenate([surfaces.meshes[n][0][idx[n]] for n in bones])
+        n_lc, lc = hexmesh.components(through="face")
+        ok = anchored_hexes >= 0
+        anchored = _held(lc[anchored_hexes[ok]], points[ok], n_lc, 0.1 * grid.h)
         if anchored.all():
             break
         relabel, merged_now = _merge_cut_off_copies(comp, piece, hex_cell, anchored[lc])
@@ -833,12 +839,12 @@ def _anchored_pieces(
                 # kept hex below), so no piece is left without a bone to hold it
                 hexmesh, piece, hex_cell = _drop_hexes(hexmesh, piece, hex_cell, anchored[lc])
                 vp_valid = {nb: v & (piece[vp_offset[nb] + np.arange(len(v))] >= 0) for nb, v in vp_valid.items()}
-                log.warning("%s: dropped %d of %d pieces of tissue (%d hexes; largest %d) that touch no bone (%s) at "
+                log.warning("%s: dropped %d of %d pieces of tissue (%d hexes; largest %d) that no bone (%s) holds at "
                             "spacing_mm %g; the surface vertices in them are clamped to the nearest kept hex",
                             face_path, len(free), n_lc, unanchored[1], int(sizes.max()), ", ".join(bones),
                             grid.h)  # fmt: skip
                 break
-            log.warning("%s: %d of %d pieces of tissue (%d hexes; largest %d) touch no bone (%s) at spacing_mm %g: "
+            log.warning("%s: %d of %d pieces of tissue (%d hexes; largest %d) are held by no bone (%s) at spacing_mm %g: "
                         "a simulation must hold them by fixed nodes (simulate --fixed), or they make it singular; "
                         "check that the bones lie inside the face, or use a smaller spacing_mm", face_path, len(free),
                         n_lc, unanchored[1], int(sizes.max()), ", ".join(bones), grid.h)  # fmt: skip
@@ -846,6 +852,25 @@ def _anchored_pieces(
         comp = relabel[comp]
         n_merged += merged_now
     return _Pieces(hexmesh, piece, hex_cell, vp_valid, n_merged, unanchored)
+
+
+def _held(label: np.ndarray, points: np.ndarray, n: int, spread: float) -> np.ndarray:
+    """(n,) bool: the piece holds bone points ``points`` (m,3) [mm] (``label`` (m,) their pieces) that fix it
+    rigidly: their second principal spread (the root of the second eigenvalue of their covariance) is at least
+    ``spread``. Held by one point, or by points on a line, a piece turns freely about it (the bones' springs hold
+    points, the shape-targeting energy is blind to rotations)."""
+    held = np.zeros(n, bool)
+    count = np.bincount(label, minlength=n)
+    mean = np.zeros((n, 3))
+    np.add.at(mean, label, points)
+    mean /= np.maximum(count, 1)[:, None]
+    d = points - mean[label]
+    cov = np.zeros((n, 3, 3))
+    np.add.at(cov, label, d[:, :, None] * d[:, None, :])
+    cov /= np.maximum(count, 1)[:, None, None]
+    second = np.linalg.eigvalsh(cov)[:, 1]
+    held[(count >= 3) & (second >= spread**2)] = True
+    return held
 
 
 def _merge_cut_off_copies(

@@ -37,6 +37,14 @@ infer:
 experiments:
   variants: [CSWL]
   cross_identity: []              # no synthetic truth: no style-transfer / retargeting scores
-  infer:
-    frames: 20                    # first test frames of the transfer, retarget and effect examples
-    reconstruct_frames: 30        # first test frames reconstructed
+  infer:                          # IPC on the whole face of these heads takes 30-60 s per frame on 2 cores
+    frames: 5                     # first test frames of the transfer, retarget and effect examples
+    reconstruct_frames: 5         # first test frames reconstructed (with and without IPC, and fine-tuned)
+
+train_actuation:                  # a short schedule (the default's 1000 regression steps took 41 min on these heads)
+  fit_steps: 400
+  steps: 20
+
+finetune_contact:                 # every step solves 4 frames with IPC on the whole face
+  steps: 5
+  checkpoint_every: 1

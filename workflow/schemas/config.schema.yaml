@@ -42,7 +42,7 @@ properties:
         exclusiveMaximum: 1
         default: 0.5
       unanchored:
-        description: Tissue pieces that touch no bone - drop them (a warning counts them) or keep them for fixed nodes.
+        description: Tissue pieces (connected through shared faces) that no bone holds (none touches them, or at fewer than three points off one line) - drop them (a warning counts them) or keep them for fixed nodes.
         enum: [drop, keep]
         default: drop
   simulate:
