@@ -844,10 +844,10 @@ def _anchored_pieces(
                             face_path, len(free), n_lc, unanchored[1], int(sizes.max()), ", ".join(bones),
                             grid.h)  # fmt: skip
                 break
-            log.warning("%s: %d of %d pieces of tissue (%d hexes; largest %d) are held by no bone (%s) at spacing_mm %g: "
-                        "a simulation must hold them by fixed nodes (simulate --fixed), or they make it singular; "
-                        "check that the bones lie inside the face, or use a smaller spacing_mm", face_path, len(free),
-                        n_lc, unanchored[1], int(sizes.max()), ", ".join(bones), grid.h)  # fmt: skip
+            log.warning("%s: %d of %d pieces of tissue (%d hexes; largest %d) are held by no bone (%s) at "
+                        "spacing_mm %g: a simulation must hold them by fixed nodes (simulate --fixed), or they make it "
+                        "singular; check that the bones lie inside the face, or use a smaller spacing_mm", face_path,
+                        len(free), n_lc, unanchored[1], int(sizes.max()), ", ".join(bones), grid.h)  # fmt: skip
             break
         comp = relabel[comp]
         n_merged += merged_now
