@@ -45,6 +45,7 @@ train_actuation:                  # a short schedule (the default's 1000 regress
   fit_steps: 400
   steps: 20
 
-finetune_contact:                 # every step solves 4 frames with IPC on the whole face
-  steps: 5
+finetune_contact:                 # every step and validation frame is an IPC solve on the whole face (20-80 s)
+  steps: 3
+  val_frames: 2                   # validation frames per identity (the default's 10: 30 IPC solves before step 1)
   checkpoint_every: 1

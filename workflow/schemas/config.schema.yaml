@@ -892,6 +892,12 @@ properties:
         type: integer
         minimum: 1
         default: 1
+      val_frames:
+        description: >-
+          Validation frames per identity, each an IPC solve (unset - train_actuation's val_frames); the start is
+          validated before the first step.
+        type: integer
+        minimum: 1
       contact:
         description: IPC settings (ContactConfig) of the training solves; null - those of the infer section.
         type: [object, "null"]
