@@ -181,6 +181,7 @@ finetune_contact:                 # fine-tuning of experiments.infer.model with 
   frames_per_identity: 2          # frames per identity in one step's batch
   checkpoint_every: 5             # steps between checkpoints
   log_every: 1                    # steps between loss lines
+  val_frames: null                # validation frames per identity, each an IPC solve (null: train_actuation's)
   contact: null                   # ContactConfig of the training solves (null: the infer section's)
 
 infer:

@@ -531,21 +531,19 @@ class ShapeTargetingSim:
         """Frame t's adjoint by a direct solve of its assembled Hessian: CHOLMOD's Cholesky factorization where it
         is installed and the Hessian is positive definite (3.5 s against SuperLU's 43 s on a 33k-DOF head
         lattice), else SuperLU (an indefinite Hessian: an equilibrium that is not a minimum)."""
-        from scipy.sparse.linalg import splu
-
-        Hs = self.assemble_hessian(eq, t).tocsc()
-        b = gf.reshape(-1).cpu().numpy()
-        sol = None
+        Hs = self.assemble_hessian(eq, t)
+        b = gf.reshape(-1, 1).to(device="cpu", dtype=torch.float64)
+        factor = None
         if cholmod_available():
-            from sksparse.cholmod import CholmodNotPositiveDefiniteError, cholesky
+            from sksparse.cholmod import CholmodNotPositiveDefiniteError
 
             try:
-                sol = cholesky(Hs)(b)
+                factor = Factor(Hs, backend="cholmod")
             except CholmodNotPositiveDefiniteError:
                 log.debug("adjoint: frame %d's Hessian is not positive definite; SuperLU instead", t)
-        if sol is None:
-            sol = splu(Hs).solve(b)
-        return torch.as_tensor(sol, dtype=self.dtype, device=self.device).reshape(-1, 3)
+        if factor is None:
+            factor = Factor(Hs, backend="superlu")
+        return factor.solve(b).to(device=self.device, dtype=self.dtype).reshape(-1, 3)
 
     def parameter_gradients(self, eq: Equilibrium, lam: torch.Tensor, p_given: bool = True):
         """dL/dA (T,H,8,3,3), symmetrized, and dL/dp (T,B,3) from the adjoint solution lam (T,N,3)."""

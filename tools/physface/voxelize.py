@@ -859,7 +859,6 @@ def _held(label: np.ndarray, points: np.ndarray, n: int, spread: float) -> np.nd
     rigidly: their second principal spread (the root of the second eigenvalue of their covariance) is at least
     ``spread``. Held by one point, or by points on a line, a piece turns freely about it (the bones' springs hold
     points, the shape-targeting energy is blind to rotations)."""
-    held = np.zeros(n, bool)
     count = np.bincount(label, minlength=n)
     mean = np.zeros((n, 3))
     np.add.at(mean, label, points)
@@ -869,8 +868,7 @@ def _held(label: np.ndarray, points: np.ndarray, n: int, spread: float) -> np.nd
     np.add.at(cov, label, d[:, :, None] * d[:, None, :])
     cov /= np.maximum(count, 1)[:, None, None]
     second = np.linalg.eigvalsh(cov)[:, 1]
-    held[(count >= 3) & (second >= spread**2)] = True
-    return held
+    return (count >= 3) & (second >= spread**2)
 
 
 def _merge_cut_off_copies(

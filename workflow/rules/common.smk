@@ -206,6 +206,8 @@ def train_json(model):
 def finetune_json(model):
     """train_actuation settings of a model with the finetune_contact section over them (contact: infer's)."""
     tune = dict(config.get("finetune_contact", {}))
+    if tune.get("val_frames") is None:  # train_actuation's
+        tune.pop("val_frames", None)
     if tune.get("contact") is None:
         tune["contact"] = config["infer"].get("contact") or {}
     # it starts from the trained model: no physics-informed regression

@@ -894,10 +894,11 @@ properties:
         default: 1
       val_frames:
         description: >-
-          Validation frames per identity, each an IPC solve (unset - train_actuation's val_frames); the start is
+          Validation frames per identity, each an IPC solve (null - train_actuation's val_frames); the start is
           validated before the first step.
-        type: integer
+        type: [integer, "null"]
         minimum: 1
+        default: null
       contact:
         description: IPC settings (ContactConfig) of the training solves; null - those of the infer section.
         type: [object, "null"]
