@@ -118,6 +118,34 @@ def test_contact_adjoint_matches_finite_differences(device):
     assert abs(float((A2.grad * dA).sum()) - fd) > 1e-2 * abs(fd)
 
 
+def test_where_pcg_stops_short_the_contact_adjoint_is_solved_directly(device):
+    """The assembled contact-augmented Hessian is the matrix-free operator PCG applies, and an adjoint whose PCG
+    stops short (here a cap of 2 iterations) is solved directly to the PCG solution at full convergence."""
+    sim, A, W, faces = _pushing_blocks(device, stretch=1.03)
+    solver = ContactSolver(sim, W, faces, ContactConfig(dhat_mm=0.3, rtol=1e-10, max_iter=300,
+                                                        barrier_stiffness=10.0))  # fmt: skip
+    x, st = solver.solve(A, None, sim.mesh.nodes, keep_state=True)
+    assert st.converged and st.n_collisions > 0
+    eq, HB = st.state
+    assert HB.nnz
+    rng = np.random.default_rng(1)
+    g = rng.normal(size=(sim.N, 3))
+    Hs = solver.assembled_hessian(eq, HB)
+    v = rng.normal(size=(len(solver.free), 3))
+    lam_pcg, info_pcg = solver.adjoint(st.state, g, rtol=1e-11)
+    assert info_pcg["converged"] and info_pcg["direct"] is None and info_pcg["iterations"] > 2
+    lam, info = solver.adjoint(st.state, g, rtol=1e-11, max_iter=2)
+    assert info["converged"] and info["direct"] in ("cholmod", "superlu") and info["residual"] < 1e-11
+    assert np.abs(lam - lam_pcg).max() < 1e-8 * np.abs(lam_pcg).max()
+    # the assembled matrix applied to v is the operator PCG uses: H v equals the matrix-free product
+    sim._prepare_adjoint(eq)
+    Hv = sim.hessian_apply(eq, torch.as_tensor(v, device=sim.device)[None])[0].cpu().numpy()
+    vf = np.zeros((sim.N, 3))
+    vf[solver.free] = v
+    Hv += (solver.WcT @ (HB @ (solver.Wc @ vf).ravel()).reshape(-1, 3))[solver.free]
+    assert np.abs((Hs @ v.ravel()).reshape(-1, 3) - Hv).max() < 1e-10 * np.abs(Hv).max()
+
+
 def test_an_unconverged_contact_solve_is_never_used_silently(device):
     """One Newton iteration cannot reach rtol 1e-10 with the blocks pressed together: the sequence solve stops
     naming the frame, the differentiable layer refuses to return (no gradient through a non-equilibrium), and

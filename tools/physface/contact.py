@@ -25,6 +25,7 @@ import torch
 
 from .config import build_config
 from .io import InputError
+from .linsolve import solve_symmetric
 from .sim import ConvergenceError, Equilibrium, ShapeTargetingSim
 
 log = logging.getLogger("physface.contact")
@@ -404,15 +405,35 @@ class ContactSolver:
         simulator's Hessian (the PD system plus the projection term), HB the exact barrier Hessian: the
         equilibrium grad E(x; A, p) + grad B(x) = 0 depends on A and p through E only, so the parameter
         gradients are the simulator's (:meth:`ShapeTargetingSim.parameter_gradients`) for this lam.
-        Returns lam (N,3) and {iterations, residual, converged}.
+
+        PCG first (preconditioned by the prefactored K); where it stops short (negative curvature: the exact
+        barrier Hessian is indefinite, or the iteration cap), the assembled system is solved directly, as the
+        simulator's own adjoint does (:func:`physface.linsolve.solve_symmetric`). Returns lam (N,3) and
+        {iterations, residual, converged, direct}: ``residual`` is the relative residual of the returned lam.
         """
         eq, HB = state
         self.sim._prepare_adjoint(eq)
         gf = np.asarray(g, np.float64)[self.free]
         lam, its, rel = self._pcg(eq, HB, gf, rtol, max_iter)
+        direct = None
+        if rel > rtol:
+            Hs = self.assembled_hessian(eq, HB)
+            x, direct = solve_symmetric(Hs, gf.ravel())
+            bnorm = max(float(np.linalg.norm(gf)), 1e-300)
+            pcg_rel, rel = rel, float(np.linalg.norm(Hs @ x - gf.ravel())) / bnorm
+            lam = x.reshape(-1, 3)
+            log.info("contact adjoint: PCG stopped at residual %.3g after %d iterations; direct solve (%s), "
+                     "residual %.3g", pcg_rel, its, direct, rel)  # fmt: skip
         out = np.zeros((self.sim.N, 3))
         out[self.free] = lam
-        return out, {"iterations": its, "residual": rel, "converged": bool(rel <= rtol)}
+        info = {"iterations": its, "residual": rel, "converged": bool(rel <= rtol), "direct": direct}
+        return out, info
+
+    def assembled_hessian(self, eq: Equilibrium, HB: sp.spmatrix) -> sp.csr_matrix:
+        """The contact-augmented Hessian ``H + (Wf (x) I3)^T HB (Wf (x) I3)`` assembled on the free DOFs
+        (3 n_free, 3 n_free), node-major like :meth:`ShapeTargetingSim.assemble_hessian` (frame 0 of eq)."""
+        Wf3 = sp.kron(self._Wf, sp.identity(3, format="csr"), format="csr")
+        return (self.sim.assemble_hessian(eq, 0) + Wf3.T @ sp.csr_matrix(HB) @ Wf3).tocsr()
 
     #: active proxy vertices above which the preconditioner factors M itself instead of its low-rank update
     WOODBURY_MAX_VERTICES = 600

@@ -82,3 +82,23 @@ class Factor:
         Bn = B.detach().cpu().numpy()
         Xn = self._f(Bn) if self.backend == "cholmod" else self._f.solve(np.asfortranarray(Bn))
         return torch.from_numpy(np.ascontiguousarray(Xn)).to(B.device)
+
+
+def solve_symmetric(K: sp.spmatrix, b: np.ndarray) -> tuple[np.ndarray, str]:
+    """Solve ``K x = b`` once for an assembled sparse symmetric K (n,n) and b (n,) or (n,k) [numpy]: CHOLMOD's
+    Cholesky factorization where it is installed and K is positive definite (3.5 s against SuperLU's 43 s on a
+    33k-DOF head lattice), else SuperLU (an indefinite K: an equilibrium that is not a minimum).
+    Returns (x, the backend used)."""
+    factor = None
+    if cholmod_available():
+        from sksparse.cholmod import CholmodNotPositiveDefiniteError
+
+        try:
+            factor = Factor(K, backend="cholmod")
+        except CholmodNotPositiveDefiniteError:
+            log.debug("the %d x %d system is not positive definite; SuperLU instead", K.shape[0], K.shape[0])
+    if factor is None:
+        factor = Factor(K, backend="superlu")
+    b = np.asarray(b, np.float64)
+    x = factor.solve(torch.from_numpy(np.ascontiguousarray(b.reshape(b.shape[0], -1)))).numpy()
+    return x.reshape(b.shape), factor.backend

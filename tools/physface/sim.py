@@ -37,7 +37,7 @@ from . import polar as pol
 from .config import build_config
 from .io import InputError
 from .lattice import HexMesh, gauss_gradients
-from .linsolve import Factor, cholmod_available
+from .linsolve import Factor, solve_symmetric
 
 log = logging.getLogger("physface.sim")
 
@@ -528,22 +528,10 @@ class ShapeTargetingSim:
         return Hel[free_dof][:, free_dof].tocsr()
 
     def _direct_adjoint(self, eq: Equilibrium, t: int, gf: torch.Tensor) -> torch.Tensor:
-        """Frame t's adjoint by a direct solve of its assembled Hessian: CHOLMOD's Cholesky factorization where it
-        is installed and the Hessian is positive definite (3.5 s against SuperLU's 43 s on a 33k-DOF head
-        lattice), else SuperLU (an indefinite Hessian: an equilibrium that is not a minimum)."""
-        Hs = self.assemble_hessian(eq, t)
-        b = gf.reshape(-1, 1).to(device="cpu", dtype=torch.float64)
-        factor = None
-        if cholmod_available():
-            from sksparse.cholmod import CholmodNotPositiveDefiniteError
-
-            try:
-                factor = Factor(Hs, backend="cholmod")
-            except CholmodNotPositiveDefiniteError:
-                log.debug("adjoint: frame %d's Hessian is not positive definite; SuperLU instead", t)
-        if factor is None:
-            factor = Factor(Hs, backend="superlu")
-        return factor.solve(b).to(device=self.device, dtype=self.dtype).reshape(-1, 3)
+        """Frame t's adjoint by a direct solve of its assembled Hessian (:func:`physface.linsolve.solve_symmetric`:
+        CHOLMOD where the Hessian is positive definite, else SuperLU)."""
+        x, _ = solve_symmetric(self.assemble_hessian(eq, t), gf.reshape(-1).detach().cpu().double().numpy())
+        return torch.as_tensor(x, device=self.device, dtype=self.dtype).reshape(-1, 3)
 
     def parameter_gradients(self, eq: Equilibrium, lam: torch.Tensor, p_given: bool = True):
         """dL/dA (T,H,8,3,3), symmetrized, and dL/dp (T,B,3) from the adjoint solution lam (T,N,3)."""
