@@ -11,6 +11,7 @@ from physface import polar as pol
 from physface.actuation import smooth_random_actuation
 from physface.lattice import GAUSS_POINTS, box_lattice, gauss_gradients, trilinear_weights
 from physface.layer import LayerStats, simulate, sym_from6
+from physface.linsolve import cholmod_available
 from physface.sim import ConvergenceError, ShapeTargetingSim, SimConfig
 
 
@@ -314,13 +315,15 @@ def test_direct_fallback_gives_the_same_adjoint(device):
     g = torch.randn(x.shape, generator=gen).to(device)
     lam_cg, st = sim.adjoint(eq, g)
     assert st["fallbacks"] == 0
-    lam_direct = sim._full_zero(torch.stack([sim._direct_adjoint(eq, t, g[t][sim.free]) for t in range(2)]))
+    lam_direct = sim._full_zero(torch.stack([sim._direct_adjoint(eq, t, g[t][sim.free])[0] for t in range(2)]))
     assert (lam_cg - lam_direct).abs().max() < 1e-9 * lam_direct.abs().max()
     sim_capped = ShapeTargetingSim(
         sim.mesh, SimConfig(adjoint_max_iter=1, backend="cholespy"), attachment=sim_attachment(sim), device=device
     )
     _, st2 = sim_capped.adjoint(eq, g)
     assert st2["fallbacks"] == 2
+    solved = "positive definite" if cholmod_available() else "superlu"  # CHOLMOD refuses no SPD matrix
+    assert st2["fallback_reasons"] == [f"frame {t}: the CG cap, {solved}" for t in range(2)]
 
 
 def sim_attachment(sim):

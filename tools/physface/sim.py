@@ -491,18 +491,21 @@ class ShapeTargetingSim:
             beta = torch.where(act, rz_new / torch.where(rz != 0, rz, 1.0), 0.0)
             pdir = z + beta[:, None, None] * pdir
             rz = rz_new
-        fallback = ~(done)
-        fallback_frames = fallback.nonzero().ravel().tolist()
+        fallback_frames = (~done).nonzero().ravel().tolist()
+        reasons = []
         for t in fallback_frames:
-            lam[t] = self._direct_adjoint(eq, t, gf[t])
+            lam[t], backend = self._direct_adjoint(eq, t, gf[t])
+            why = f"non-positive curvature at CG iteration {int(its[t]) + 1}" if failed[t] else "the CG cap"
+            reasons.append(f"frame {t}: {why}, {'positive definite' if backend == 'cholmod' else backend}")
         stats = {
             "iterations": its.cpu().numpy(),
             "fallbacks": len(fallback_frames),
             "fallback_frames": fallback_frames,
+            "fallback_reasons": reasons,
             "seconds": time.perf_counter() - t0,
         }
         if fallback_frames:
-            log.info("adjoint: direct fallback for frames %s", fallback_frames)
+            log.info("adjoint: direct fallback (%s)", "; ".join(reasons))
         return self._full_zero(lam), stats
 
     def assemble_hessian(self, eq: Equilibrium, t: int) -> sp.csr_matrix:
@@ -529,9 +532,9 @@ class ShapeTargetingSim:
 
     def _direct_adjoint(self, eq: Equilibrium, t: int, gf: torch.Tensor) -> torch.Tensor:
         """Frame t's adjoint by a direct solve of its assembled Hessian (:func:`physface.linsolve.solve_symmetric`:
-        CHOLMOD where the Hessian is positive definite, else SuperLU)."""
-        x, _ = solve_symmetric(self.assemble_hessian(eq, t), gf.reshape(-1).detach().cpu().double().numpy())
-        return torch.as_tensor(x, device=self.device, dtype=self.dtype).reshape(-1, 3)
+        CHOLMOD where the Hessian is positive definite, else SuperLU). Returns (lam (n_free,3), the backend)."""
+        x, backend = solve_symmetric(self.assemble_hessian(eq, t), gf.reshape(-1).detach().cpu().double().numpy())
+        return torch.as_tensor(x, device=self.device, dtype=self.dtype).reshape(-1, 3), backend
 
     def parameter_gradients(self, eq: Equilibrium, lam: torch.Tensor, p_given: bool = True):
         """dL/dA (T,H,8,3,3), symmetrized, and dL/dp (T,B,3) from the adjoint solution lam (T,N,3)."""
