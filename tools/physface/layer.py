@@ -102,7 +102,7 @@ class _ContactFunction(torch.autograd.Function):
         for t, state in enumerate(ctx.states):
             lam, info = solver.adjoint(state, gx[t].detach().cpu().numpy(), rtol=sim.config.adjoint_rtol)
             infos.append(info)
-            if not info["converged"]:  # negative curvature or the iteration cap: a partial adjoint is no gradient
+            if not info["converged"]:  # not even the direct solve met the tolerance: a partial adjoint is no gradient
                 raise ConvergenceError("contact adjoint", [t], [info["residual"]])
             lam_t = torch.as_tensor(lam, dtype=sim.dtype, device=sim.device)[None]
             gA, gp = sim.parameter_gradients(state[0], lam_t, p_given=ctx.has_p)
