@@ -38,7 +38,7 @@ simulate:
   max_iter: 2000                  # forward iteration cap (non-converged frames are an error)
   anderson: 10                    # Anderson history size (0: plain Projective Dynamics)
   adjoint_rtol: 1.0e-6            # backward stop: ||H lam - g|| <= adjoint_rtol ||g||
-  adjoint_max_iter: 500           # conjugate-gradient cap before the direct fallback
+  adjoint_max_iter: 500           # CG cap (and MINRES's where CG stops short) before the direct solve
   polar_tol: null                 # error bound of the polar rotations (null: rtol / 100)
   backend: auto                   # sparse Cholesky: auto (CHOLMOD on CPU if installed, else cholespy)
 

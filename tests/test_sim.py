@@ -323,7 +323,13 @@ def test_direct_fallback_gives_the_same_adjoint(device):
     _, st2 = sim_capped.adjoint(eq, g)
     assert st2["fallbacks"] == 2
     solved = "positive definite" if cholmod_available() else "superlu"  # CHOLMOD refuses no SPD matrix
-    assert st2["fallback_reasons"] == [f"frame {t}: the CG cap, {solved}" for t in range(2)]
+    assert st2["fallback_reasons"] == [f"frame {t}: the CG cap, MINRES stopped at 1 iterations, {solved}"
+                                       for t in range(2)]  # fmt: skip
+    # MINRES (the fallback for an indefinite Hessian, where CG stops) gives the same adjoint where it converges
+    for t in range(2):
+        lam_m, k = sim._minres_adjoint(eq, t, g[t][sim.free], 1e-10)
+        assert lam_m is not None and 1 < k <= sim.config.adjoint_max_iter
+        assert (lam_m - lam_cg[t][sim.free]).abs().max() < 1e-8 * lam_cg.abs().max()
 
 
 def sim_attachment(sim):

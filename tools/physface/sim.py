@@ -77,7 +77,7 @@ class SimConfig:
     adjoint_rtol: float = 1e-6
     """Backward stop: ||H lam - g|| <= adjoint_rtol * ||g||."""
     adjoint_max_iter: int = 500
-    """Conjugate-gradient cap before the direct fallback."""
+    """Iteration cap of the adjoint's CG, and of MINRES where CG stops short, before the direct solve."""
     polar_tol: float | None = None
     """Error bound of the polar rotations (max abs entry); None: rtol / 100, so the local step's error stays
     well below the forward tolerance."""
@@ -494,9 +494,15 @@ class ShapeTargetingSim:
         fallback_frames = (~done).nonzero().ravel().tolist()
         reasons = []
         for t in fallback_frames:
-            lam[t], backend = self._direct_adjoint(eq, t, gf[t])
             why = f"non-positive curvature at CG iteration {int(its[t]) + 1}" if failed[t] else "the CG cap"
-            reasons.append(f"frame {t}: {why}, {'positive definite' if backend == 'cholmod' else backend}")
+            lam_t, k = self._minres_adjoint(eq, t, gf[t], rtol)
+            if lam_t is not None:
+                lam[t] = lam_t
+                reasons.append(f"frame {t}: {why}, MINRES in {k} iterations")
+                continue
+            lam[t], backend = self._direct_adjoint(eq, t, gf[t])
+            solved = "positive definite" if backend == "cholmod" else backend
+            reasons.append(f"frame {t}: {why}, MINRES stopped at {k} iterations, {solved}")
         stats = {
             "iterations": its.cpu().numpy(),
             "fallbacks": len(fallback_frames),
@@ -505,7 +511,7 @@ class ShapeTargetingSim:
             "seconds": time.perf_counter() - t0,
         }
         if fallback_frames:
-            log.info("adjoint: direct fallback (%s)", "; ".join(reasons))
+            log.info("adjoint: CG stopped short (%s)", "; ".join(reasons))
         return self._full_zero(lam), stats
 
     def assemble_hessian(self, eq: Equilibrium, t: int) -> sp.csr_matrix:
@@ -529,6 +535,46 @@ class ShapeTargetingSim:
             Hel = Hel + sp.kron(self.kappa * (Wsp.T @ Wsp), sp.identity(3), format="csr")
         free_dof = (3 * self.free.cpu().numpy()[:, None] + np.arange(3)).ravel()
         return Hel[free_dof][:, free_dof].tocsr()
+
+    def _minres_adjoint(self, eq: Equilibrium, t: int, gf: torch.Tensor, rtol: float):
+        """Frame t's adjoint by MINRES (scipy), matrix-free and preconditioned by the prefactored K, for a Hessian
+        that CG cannot take: MINRES needs H symmetric only, not positive definite (an equilibrium of the
+        non-convex shape-targeting energy whose Hessian is indefinite). Returns (lam (n_free,3), iterations), or
+        (None, iterations) when ``||H lam - g|| <= rtol ||g||`` is not met within ``adjoint_max_iter``."""
+        from scipy.sparse.linalg import LinearOperator, minres
+
+        eq_t = Equilibrium(x=eq.x[t : t + 1], A=eq.A[:, :, t : t + 1], F=eq.F[:, :, t : t + 1],
+                           R=eq.R[:, :, t : t + 1], C=eq.C[:, :, t : t + 1])  # fmt: skip
+        n, shape = 3 * self.n_free, (1, self.n_free, 3)
+
+        def as_t(v: np.ndarray) -> torch.Tensor:
+            return torch.as_tensor(np.asarray(v, np.float64).reshape(shape), dtype=self.dtype, device=self.device)
+
+        def H(v):
+            return self.hessian_apply(eq_t, as_t(v)).reshape(-1).cpu().numpy()
+
+        def Kinv(v):
+            return self._solve(as_t(v)).reshape(-1).cpu().numpy()
+
+        b = gf.reshape(-1).detach().cpu().double().numpy()
+        bnorm = max(float(np.linalg.norm(b)), 1e-300)
+        count = [0]
+        Hop = LinearOperator((n, n), matvec=H, dtype=np.float64)
+        Mop = LinearOperator((n, n), matvec=Kinv, dtype=np.float64)
+        # MINRES stops on the preconditioned residual; the true one is checked, and the stop tightened by their
+        # ratio (restarting from the iterate) while iterations are left
+        x, inner = None, 0.1 * rtol
+        for _ in range(4):
+            left = self.config.adjoint_max_iter - count[0]
+            if left <= 0:
+                break
+            x, _ = minres(Hop, b, x0=x, rtol=inner, maxiter=left, M=Mop,
+                          callback=lambda xk: count.__setitem__(0, count[0] + 1))  # fmt: skip
+            rel = float(np.linalg.norm(H(x) - b)) / bnorm
+            if rel <= rtol:
+                return torch.as_tensor(x, dtype=self.dtype, device=self.device).reshape(-1, 3), count[0]
+            inner *= 0.5 * rtol / rel
+        return None, count[0]
 
     def _direct_adjoint(self, eq: Equilibrium, t: int, gf: torch.Tensor) -> torch.Tensor:
         """Frame t's adjoint by a direct solve of its assembled Hessian (:func:`physface.linsolve.solve_symmetric`:
