@@ -137,6 +137,14 @@ def test_where_pcg_stops_short_the_contact_adjoint_is_solved_directly(device):
     lam, info = solver.adjoint(st.state, g, rtol=1e-11, max_iter=2)
     assert info["converged"] and info["direct"] in ("cholmod", "superlu") and info["residual"] < 1e-11
     assert np.abs(lam - lam_pcg).max() < 1e-8 * np.abs(lam_pcg).max()
+    # MINRES (tried before the direct solve) on the same operator and preconditioner reaches the same adjoint
+    from physface.linsolve import minres_solve
+
+    gf = g[solver.free]
+    x, k = minres_solve(lambda u: solver._H_apply(eq, HB, u.reshape(-1, 3)).ravel(),
+                        lambda r: solver._K_solve(r.reshape(-1, 3)).ravel(), gf.ravel(), 1e-11, 300)  # fmt: skip
+    assert x is not None and k > 2
+    assert np.abs(x.reshape(-1, 3) - lam_pcg[solver.free]).max() < 1e-8 * np.abs(lam_pcg).max()
     # the assembled matrix applied to v is the operator PCG uses: H v equals the matrix-free product
     sim._prepare_adjoint(eq)
     Hv = sim.hessian_apply(eq, torch.as_tensor(v, device=sim.device)[None])[0].cpu().numpy()

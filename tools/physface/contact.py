@@ -25,7 +25,7 @@ import torch
 
 from .config import build_config
 from .io import InputError
-from .linsolve import solve_symmetric
+from .linsolve import minres_solve, solve_symmetric
 from .sim import ConvergenceError, Equilibrium, ShapeTargetingSim
 
 log = logging.getLogger("physface.contact")
@@ -407,20 +407,30 @@ class ContactSolver:
         gradients are the simulator's (:meth:`ShapeTargetingSim.parameter_gradients`) for this lam.
 
         PCG first (preconditioned by the prefactored K); where it stops short (negative curvature: the exact
-        barrier Hessian is indefinite, or the iteration cap), the assembled system is solved directly, as the
-        simulator's own adjoint does (:func:`physface.linsolve.solve_symmetric`). Returns lam (N,3) and
-        {iterations, residual, converged, direct}: ``residual`` is the relative residual of the returned lam.
+        barrier Hessian is indefinite, or the iteration cap), MINRES on the same operator and preconditioner
+        (:func:`physface.linsolve.minres_solve`), then a direct solve of the assembled system, as the simulator's
+        own adjoint does (:func:`physface.linsolve.solve_symmetric`). Returns lam (N,3) and {iterations, residual,
+        converged, direct}: ``residual`` is the relative residual of the returned lam, ``direct`` the solver after
+        PCG (None, "minres", "cholmod" or "superlu").
         """
         eq, HB = state
         self.sim._prepare_adjoint(eq)
         gf = np.asarray(g, np.float64)[self.free]
+        bnorm = max(float(np.linalg.norm(gf)), 1e-300)
         lam, its, rel = self._pcg(eq, HB, gf, rtol, max_iter)
-        direct = None
+        pcg_rel, direct = rel, None
+        if rel > rtol:
+            H = lambda v: self._H_apply(eq, HB, v.reshape(-1, 3)).ravel()  # noqa: E731
+            x, k = minres_solve(H, lambda r: self._K_solve(r.reshape(-1, 3)).ravel(), gf.ravel(), rtol, max_iter)
+            if x is not None:
+                lam, direct = x.reshape(-1, 3), "minres"
+                rel = float(np.linalg.norm(self._H_apply(eq, HB, lam) - gf)) / bnorm
+                log.info("contact adjoint: PCG stopped at residual %.3g after %d iterations; MINRES in %d, residual "
+                         "%.3g", pcg_rel, its, k, rel)  # fmt: skip
         if rel > rtol:
             Hs = self.assembled_hessian(eq, HB)
             x, direct = solve_symmetric(Hs, gf.ravel())
-            bnorm = max(float(np.linalg.norm(gf)), 1e-300)
-            pcg_rel, rel = rel, float(np.linalg.norm(Hs @ x - gf.ravel())) / bnorm
+            rel = float(np.linalg.norm(Hs @ x - gf.ravel())) / bnorm
             lam = x.reshape(-1, 3)
             log.info("contact adjoint: PCG stopped at residual %.3g after %d iterations; direct solve (%s), "
                      "residual %.3g", pcg_rel, its, direct, rel)  # fmt: skip
@@ -495,25 +505,30 @@ class ContactSolver:
 
         return apply
 
+    def _K_solve(self, r: np.ndarray) -> np.ndarray:
+        """K^-1 r on the free DOFs, r (n_free,3), by the simulator's factorization."""
+        return self.sim._solve(torch.as_tensor(r, device=self.sim.device)[None])[0].cpu().numpy()
+
+    def _H_apply(self, eq: Equilibrium, HB: sp.spmatrix, v: np.ndarray) -> np.ndarray:
+        """(K - Delta + Wc^T HB Wc) v on the free DOFs, v (n_free,3): the simulator's Hessian plus the barrier's."""
+        sim, free = self.sim, self.free
+        out = sim.hessian_apply(eq, torch.as_tensor(v, device=sim.device)[None])[0].cpu().numpy()
+        if HB.nnz:
+            vf = np.zeros((sim.N, 3))
+            vf[free] = v
+            out += (self.WcT @ (HB @ (self.Wc @ vf).ravel()).reshape(-1, 3))[free]
+        return out
+
     def _pcg(self, eq: Equilibrium, HB: sp.spmatrix, b: np.ndarray, rtol: float, max_iter: int, Minv=None):
         """PCG on (K - Delta + Wc^T HB Wc) d = b (free DOFs, (n_free,3)), preconditioned by ``Minv`` (r -> M^-1 r)
         or the prefactored K. Stops at ||r|| <= rtol ||b||, or on negative curvature (keeping the iterate so far,
         or the preconditioned right-hand side when there is none). Returns (d, iterations, relative residual)."""
-        sim, free = self.sim, self.free
 
         def H(v: np.ndarray) -> np.ndarray:
-            vt = torch.as_tensor(v, device=sim.device)[None]
-            out = sim.hessian_apply(eq, vt)[0].cpu().numpy()
-            if HB.nnz:
-                vf = np.zeros((sim.N, 3))
-                vf[free] = v
-                out += (self.WcT @ (HB @ (self.Wc @ vf).ravel()).reshape(-1, 3))[free]
-            return out
+            return self._H_apply(eq, HB, v)
 
         def Kinv(r: np.ndarray) -> np.ndarray:
-            if Minv is not None:
-                return Minv(r)
-            return sim._solve(torch.as_tensor(r, device=sim.device)[None])[0].cpu().numpy()
+            return Minv(r) if Minv is not None else self._K_solve(r)
 
         d = np.zeros_like(b)
         r = b.copy()

@@ -102,3 +102,34 @@ def solve_symmetric(K: sp.spmatrix, b: np.ndarray) -> tuple[np.ndarray, str]:
     b = np.asarray(b, np.float64)
     x = factor.solve(torch.from_numpy(np.ascontiguousarray(b.reshape(b.shape[0], -1)))).numpy()
     return x.reshape(b.shape), factor.backend
+
+
+def minres_solve(apply_H, apply_M, b: np.ndarray, rtol: float, max_iter: int) -> tuple[np.ndarray | None, int]:
+    """Solve ``H x = b`` by preconditioned MINRES (scipy) for a symmetric, possibly indefinite H given as
+    ``apply_H`` (v (n,) -> H v) and an SPD preconditioner ``apply_M`` (r -> M^-1 r), to the true relative residual
+    ``||H x - b|| <= rtol ||b||``. MINRES stops on the preconditioned residual, so the true one is checked and the
+    stop tightened by their ratio (restarting from the iterate) while iterations are left.
+    Returns (x, iterations), or (None, iterations) when the tolerance is not met within ``max_iter``."""
+    from scipy.sparse.linalg import LinearOperator, minres
+
+    b = np.asarray(b, np.float64)
+    n = b.shape[0]
+    bnorm = max(float(np.linalg.norm(b)), 1e-300)
+    Hop = LinearOperator((n, n), matvec=apply_H, dtype=np.float64)
+    Mop = LinearOperator((n, n), matvec=apply_M, dtype=np.float64)
+    count = [0]
+
+    def tick(_xk):
+        count[0] += 1
+
+    x, inner = None, 0.1 * rtol
+    for _ in range(4):
+        left = max_iter - count[0]
+        if left <= 0:
+            break
+        x, _ = minres(Hop, b, x0=x, rtol=inner, maxiter=left, M=Mop, callback=tick)
+        rel = float(np.linalg.norm(apply_H(x) - b)) / bnorm
+        if rel <= rtol:
+            return x, count[0]
+        inner *= 0.5 * rtol / rel
+    return None, count[0]

@@ -37,7 +37,7 @@ from . import polar as pol
 from .config import build_config
 from .io import InputError
 from .lattice import HexMesh, gauss_gradients
-from .linsolve import Factor, solve_symmetric
+from .linsolve import Factor, minres_solve, solve_symmetric
 
 log = logging.getLogger("physface.sim")
 
@@ -537,44 +537,25 @@ class ShapeTargetingSim:
         return Hel[free_dof][:, free_dof].tocsr()
 
     def _minres_adjoint(self, eq: Equilibrium, t: int, gf: torch.Tensor, rtol: float):
-        """Frame t's adjoint by MINRES (scipy), matrix-free and preconditioned by the prefactored K, for a Hessian
-        that CG cannot take: MINRES needs H symmetric only, not positive definite (an equilibrium of the
-        non-convex shape-targeting energy whose Hessian is indefinite). Returns (lam (n_free,3), iterations), or
-        (None, iterations) when ``||H lam - g|| <= rtol ||g||`` is not met within ``adjoint_max_iter``."""
-        from scipy.sparse.linalg import LinearOperator, minres
-
+        """Frame t's adjoint by MINRES (:func:`physface.linsolve.minres_solve`), matrix-free and preconditioned by
+        the prefactored K, for a Hessian that CG cannot take: MINRES needs H symmetric only, not positive definite
+        (an equilibrium of the non-convex shape-targeting energy whose Hessian is indefinite). Returns
+        (lam (n_free,3), iterations), or (None, iterations) when ``||H lam - g|| <= rtol ||g||`` is not met within
+        ``adjoint_max_iter``."""
         eq_t = Equilibrium(x=eq.x[t : t + 1], A=eq.A[:, :, t : t + 1], F=eq.F[:, :, t : t + 1],
                            R=eq.R[:, :, t : t + 1], C=eq.C[:, :, t : t + 1])  # fmt: skip
-        n, shape = 3 * self.n_free, (1, self.n_free, 3)
+        shape = (1, self.n_free, 3)
 
         def as_t(v: np.ndarray) -> torch.Tensor:
             return torch.as_tensor(np.asarray(v, np.float64).reshape(shape), dtype=self.dtype, device=self.device)
 
-        def H(v):
-            return self.hessian_apply(eq_t, as_t(v)).reshape(-1).cpu().numpy()
-
-        def Kinv(v):
-            return self._solve(as_t(v)).reshape(-1).cpu().numpy()
-
         b = gf.reshape(-1).detach().cpu().double().numpy()
-        bnorm = max(float(np.linalg.norm(b)), 1e-300)
-        count = [0]
-        Hop = LinearOperator((n, n), matvec=H, dtype=np.float64)
-        Mop = LinearOperator((n, n), matvec=Kinv, dtype=np.float64)
-        # MINRES stops on the preconditioned residual; the true one is checked, and the stop tightened by their
-        # ratio (restarting from the iterate) while iterations are left
-        x, inner = None, 0.1 * rtol
-        for _ in range(4):
-            left = self.config.adjoint_max_iter - count[0]
-            if left <= 0:
-                break
-            x, _ = minres(Hop, b, x0=x, rtol=inner, maxiter=left, M=Mop,
-                          callback=lambda xk: count.__setitem__(0, count[0] + 1))  # fmt: skip
-            rel = float(np.linalg.norm(H(x) - b)) / bnorm
-            if rel <= rtol:
-                return torch.as_tensor(x, dtype=self.dtype, device=self.device).reshape(-1, 3), count[0]
-            inner *= 0.5 * rtol / rel
-        return None, count[0]
+        x, its = minres_solve(lambda v: self.hessian_apply(eq_t, as_t(v)).reshape(-1).cpu().numpy(),
+                              lambda v: self._solve(as_t(v)).reshape(-1).cpu().numpy(), b, rtol,
+                              self.config.adjoint_max_iter)  # fmt: skip
+        if x is None:
+            return None, its
+        return torch.as_tensor(x, dtype=self.dtype, device=self.device).reshape(-1, 3), its
 
     def _direct_adjoint(self, eq: Equilibrium, t: int, gf: torch.Tensor) -> torch.Tensor:
         """Frame t's adjoint by a direct solve of its assembled Hessian (:func:`physface.linsolve.solve_symmetric`:
