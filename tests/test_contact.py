@@ -42,6 +42,16 @@ def test_barrier_keeps_pushed_blocks_apart(device):
     assert (face[8:, 0] - (W[8:] @ sim.mesh.nodes)[:, 0]).max() > 1e-3
 
 
+def test_surfaces_within_dhat_at_rest_are_counted_and_warned_about(device, caplog):
+    """The blocks lie 0.3 mm apart at rest: no pair within dhat 0.1, and with dhat 0.5 the facing sides' pairs
+    (the barrier would push them apart in every frame) are counted, with a warning naming dhat_mm."""
+    sim, A, W, faces = _pushing_blocks(device, gap=0.3)
+    assert ContactSolver(sim, W, faces, ContactConfig(dhat_mm=0.1)).rest_contacts == 0
+    with caplog.at_level("WARNING", logger="physface.contact"):
+        n = ContactSolver(sim, W, faces, ContactConfig(dhat_mm=0.5)).rest_contacts
+    assert n > 0 and f"{n} pairs of the contact proxy lie within dhat_mm = 0.5" in caplog.text
+
+
 def test_without_contact_activity_the_solution_is_the_forward_solve(device):
     sim, A, W, faces = _pushing_blocks(device, gap=0.3, stretch=1.02)  # 0.1 mm growth: never within dhat
     solver = ContactSolver(sim, W, faces, ContactConfig(dhat_mm=0.05, rtol=1e-7))

@@ -228,6 +228,19 @@ class ContactSolver:
         self.average_stiffness = float(Kd.mean())  # plays IPC's "average mass" in the quasi-static setting
         self.free = sim.free.cpu().numpy()
         self._Wf = sp.csr_matrix(self.Wc[:, self.free])  # the proxy's weights on the free nodes
+        self.rest_contacts = self._rest_contacts(rest)
+
+    def _rest_contacts(self, rest: np.ndarray) -> int:
+        """Pairs of the proxy closer than dhat at rest (closed eyelids, lips that touch): the barrier pushes them
+        apart in every frame, which moves the face away from the capture (a warning says how many)."""
+        col = self.ipctk.NormalCollisions()
+        col.build(self.mesh, rest, self.config.dhat_mm)
+        n = len(col)
+        if n:
+            log.warning("%d pairs of the contact proxy lie within dhat_mm = %g of each other at rest: the barrier "
+                        "pushes them apart in every frame; a dhat_mm below their distance at rest avoids that",
+                        n, self.config.dhat_mm)  # fmt: skip
+        return n
 
     # ------------------------------------------------------------------ proxy helpers
     def proxy(self, x: np.ndarray) -> np.ndarray:

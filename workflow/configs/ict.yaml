@@ -30,6 +30,9 @@ infer:
   contact:                        # a whole head moves several mm per frame: the 1 mm step cap of the synthetic faces
     max_step_mm: 5.0              # left ict0's friction frame 0 at 5.5e-4 after 100 iterations; 5 mm converged it
     max_iter: 200                 # in 37 (frame 1 in 15)
+    dhat_mm: 0.05                 # the FaceKit head has 808 pairs within 0.2 mm at rest (closed eyelids, lips): the
+                                  # default dhat 0.2 pushed them apart in every frame (ict1's face 0.21 mm off its no-IPC
+                                  # solution, error 0.19 -> 0.35 mm); at 0.05, 0.01 mm off and 0 intersecting frames
     band_mm: null                 # the whole face: the FaceKit's mouth socket folds 18-49 mm behind the lip mask when the
                                   # jaw closes (ict2's friction example: 18 of 20 frames intersecting with a 20 mm band,
                                   # 0 of 6 with the whole face)
