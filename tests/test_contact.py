@@ -151,16 +151,12 @@ def test_where_pcg_stops_short_the_contact_adjoint_is_solved_directly(device):
     from physface.linsolve import minres_solve
 
     gf = g[solver.free]
-    x, k = minres_solve(lambda u: solver._H_apply(eq, HB, u.reshape(-1, 3)).ravel(),
-                        lambda r: solver._K_solve(r.reshape(-1, 3)).ravel(), gf.ravel(), 1e-11, 300)  # fmt: skip
-    assert x is not None and k > 2
+    x, k, rel = minres_solve(lambda u: solver._H_apply(eq, HB, u.reshape(-1, 3)).ravel(),
+                             lambda r: solver._K_solve(r.reshape(-1, 3)).ravel(), gf.ravel(), 1e-11, 300)  # fmt: skip
+    assert x is not None and k > 2 and rel <= 1e-11
     assert np.abs(x.reshape(-1, 3) - lam_pcg[solver.free]).max() < 1e-8 * np.abs(lam_pcg).max()
-    # the assembled matrix applied to v is the operator PCG uses: H v equals the matrix-free product
-    sim._prepare_adjoint(eq)
-    Hv = sim.hessian_apply(eq, torch.as_tensor(v, device=sim.device)[None])[0].cpu().numpy()
-    vf = np.zeros((sim.N, 3))
-    vf[solver.free] = v
-    Hv += (solver.WcT @ (HB @ (solver.Wc @ vf).ravel()).reshape(-1, 3))[solver.free]
+    # the assembled matrix applied to v is the operator PCG and MINRES use: H v equals the matrix-free product
+    Hv = solver._H_apply(eq, HB, v)
     assert np.abs((Hs @ v.ravel()).reshape(-1, 3) - Hv).max() < 1e-10 * np.abs(Hv).max()
 
 

@@ -434,10 +434,10 @@ class ContactSolver:
         pcg_rel, direct = rel, None
         if rel > rtol:
             H = lambda v: self._H_apply(eq, HB, v.reshape(-1, 3)).ravel()  # noqa: E731
-            x, k = minres_solve(H, lambda r: self._K_solve(r.reshape(-1, 3)).ravel(), gf.ravel(), rtol, max_iter)
+            x, k, m_rel = minres_solve(H, lambda r: self._K_solve(r.reshape(-1, 3)).ravel(), gf.ravel(), rtol,
+                                       max_iter)  # fmt: skip
             if x is not None:
-                lam, direct = x.reshape(-1, 3), "minres"
-                rel = float(np.linalg.norm(self._H_apply(eq, HB, lam) - gf)) / bnorm
+                lam, direct, rel = x.reshape(-1, 3), "minres", m_rel
                 log.info("contact adjoint: PCG stopped at residual %.3g after %d iterations; MINRES in %d, residual "
                          "%.3g", pcg_rel, its, k, rel)  # fmt: skip
         if rel > rtol:
@@ -537,9 +537,6 @@ class ContactSolver:
         or the prefactored K. Stops at ||r|| <= rtol ||b||, or on negative curvature (keeping the iterate so far,
         or the preconditioned right-hand side when there is none). Returns (d, iterations, relative residual)."""
 
-        def H(v: np.ndarray) -> np.ndarray:
-            return self._H_apply(eq, HB, v)
-
         def Kinv(r: np.ndarray) -> np.ndarray:
             return Minv(r) if Minv is not None else self._K_solve(r)
 
@@ -551,7 +548,7 @@ class ContactSolver:
         bnorm = max(float(np.linalg.norm(b)), 1e-300)
         rel = 1.0
         for k in range(max_iter):
-            Hq = H(q)
+            Hq = self._H_apply(eq, HB, q)
             qHq = float((q * Hq).sum())
             if qHq <= 0:  # negative curvature: keep what we have (or the preconditioned right-hand side)
                 return (d if k else z), k, rel

@@ -104,12 +104,12 @@ def solve_symmetric(K: sp.spmatrix, b: np.ndarray) -> tuple[np.ndarray, str]:
     return x.reshape(b.shape), factor.backend
 
 
-def minres_solve(apply_H, apply_M, b: np.ndarray, rtol: float, max_iter: int) -> tuple[np.ndarray | None, int]:
+def minres_solve(apply_H, apply_M, b: np.ndarray, rtol: float, max_iter: int) -> tuple[np.ndarray | None, int, float]:
     """Solve ``H x = b`` by preconditioned MINRES (scipy) for a symmetric, possibly indefinite H given as
     ``apply_H`` (v (n,) -> H v) and an SPD preconditioner ``apply_M`` (r -> M^-1 r), to the true relative residual
     ``||H x - b|| <= rtol ||b||``. MINRES stops on the preconditioned residual, so the true one is checked and the
     stop tightened by their ratio (restarting from the iterate) while iterations are left.
-    Returns (x, iterations), or (None, iterations) when the tolerance is not met within ``max_iter``."""
+    Returns (x, iterations, the true relative residual), x None when the tolerance is not met within ``max_iter``."""
     from scipy.sparse.linalg import LinearOperator, minres
 
     b = np.asarray(b, np.float64)
@@ -122,7 +122,7 @@ def minres_solve(apply_H, apply_M, b: np.ndarray, rtol: float, max_iter: int) ->
     def tick(_xk):
         count[0] += 1
 
-    x, inner = None, 0.1 * rtol
+    x, inner, rel = None, 0.1 * rtol, 1.0
     for _ in range(4):
         left = max_iter - count[0]
         if left <= 0:
@@ -130,6 +130,6 @@ def minres_solve(apply_H, apply_M, b: np.ndarray, rtol: float, max_iter: int) ->
         x, _ = minres(Hop, b, x0=x, rtol=inner, maxiter=left, M=Mop, callback=tick)
         rel = float(np.linalg.norm(apply_H(x) - b)) / bnorm
         if rel <= rtol:
-            return x, count[0]
+            return x, count[0], rel
         inner *= 0.5 * rtol / rel
-    return None, count[0]
+    return None, count[0], rel

@@ -550,14 +550,14 @@ class ShapeTargetingSim:
             return torch.as_tensor(np.asarray(v, np.float64).reshape(shape), dtype=self.dtype, device=self.device)
 
         b = gf.reshape(-1).detach().cpu().double().numpy()
-        x, its = minres_solve(lambda v: self.hessian_apply(eq_t, as_t(v)).reshape(-1).cpu().numpy(),
-                              lambda v: self._solve(as_t(v)).reshape(-1).cpu().numpy(), b, rtol,
-                              self.config.adjoint_max_iter)  # fmt: skip
+        x, its, _ = minres_solve(lambda v: self.hessian_apply(eq_t, as_t(v)).reshape(-1).cpu().numpy(),
+                                 lambda v: self._solve(as_t(v)).reshape(-1).cpu().numpy(), b, rtol,
+                                 self.config.adjoint_max_iter)  # fmt: skip
         if x is None:
             return None, its
         return torch.as_tensor(x, dtype=self.dtype, device=self.device).reshape(-1, 3), its
 
-    def _direct_adjoint(self, eq: Equilibrium, t: int, gf: torch.Tensor) -> torch.Tensor:
+    def _direct_adjoint(self, eq: Equilibrium, t: int, gf: torch.Tensor) -> tuple[torch.Tensor, str]:
         """Frame t's adjoint by a direct solve of its assembled Hessian (:func:`physface.linsolve.solve_symmetric`:
         CHOLMOD where the Hessian is positive definite, else SuperLU). Returns (lam (n_free,3), the backend)."""
         x, backend = solve_symmetric(self.assemble_hessian(eq, t), gf.reshape(-1).detach().cpu().double().numpy())
