@@ -29,6 +29,30 @@ def test_default_config_is_valid():
     jsonschema.validate(CONFIG, SCHEMA)
 
 
+def _merged(*overlays):
+    """config.yaml with overlays merged over it as Snakemake merges --configfile files (nested keys updated)."""
+    from snakemake.utils import update_config
+
+    cfg = yaml.safe_load((ROOT / "config.yaml").read_text())
+    for name in overlays:
+        update_config(cfg, yaml.safe_load((ROOT / "workflow/configs" / name).read_text()))
+    return cfg
+
+
+@pytest.mark.parametrize("overlays", [("ict.yaml",), ("ict_synth.yaml",), ("ict_synth.yaml", "ict_synth_short.yaml")])
+def test_the_shipped_configs_are_valid_and_build_every_stage(overlays):
+    cfg = _merged(*overlays)
+    jsonschema.validate(cfg, SCHEMA)
+    for stage, cls in STAGES.items():
+        if stage != "synth" or cfg["synth"]["identities"]["train"]:  # ict.yaml has no synthetic identities
+            cls.from_dict(cfg[stage])
+    if "ict_synth_short.yaml" in overlays:  # the overlay changes only what it says and keeps ict_synth's head
+        assert cfg["synth"]["template"]["source"] == "ict" and cfg["synth"]["n_train_frames"] == 300
+        assert (cfg["synth"]["n_test_frames"], cfg["train_actuation"]["fit_steps"]) == (40, 400)
+        assert cfg["experiments"]["table1_seeds"] == [0]
+        assert cfg["train_actuation"]["lr"] == CONFIG["train_actuation"]["lr"]
+
+
 @pytest.mark.parametrize("stage", sorted(STAGES))
 def test_schema_lists_exactly_the_dataclass_fields_with_their_defaults(stage):
     props = SCHEMA["properties"][stage]["properties"]
