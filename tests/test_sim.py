@@ -236,6 +236,31 @@ def test_frames_are_independent_columns(device):
         assert (xt[0] - xb[t]).abs().max() < 1e-8
 
 
+def test_frames_leaving_the_batch_as_they_converge_are_solved_as_alone(device):
+    """Frames of very different difficulty (one at rest, one warm-started at its solution, small and large
+    actuations, moved bones) in one batch: each frame's solution, iteration count, energy and equilibrium
+    (F, R) are those of the frame solved on its own, though the batch shrinks as they converge."""
+    m, _ = bar((4, 3, 2))
+    gen = torch.Generator().manual_seed(21)
+    W = bone_attachment(m, 12, gen)
+    sim = ShapeTargetingSim(m, SimConfig(rtol=1e-10), attachment=W, device=device)
+    amps = [0.0, 0.05, 0.3, 0.15, 0.3]
+    A = torch.cat([actuation(1, m.n_hexes, gen, a) for a in amps]).to(device)
+    p = (sim.bone_rest.expand(5, -1, -1) + 0.2 * torch.randn(5, 12, 3, generator=gen).to(device)).clone()
+    p[0] = sim.bone_rest.expand(5, -1, -1)[0]  # frame 0 at rest: A = I, bones at rest
+    x3, _, _ = sim.forward(A[3:4], p[3:4])
+    x0 = sim.rest.expand(5, -1, -1).clone()
+    x0[3] = x3[0]  # frame 3 starts at its own solution: it leaves before the first iteration
+    xb, info, eq = sim.forward(A, p, x0=x0)
+    assert len(set(info.iterations.tolist())) >= 3 and info.iterations[0] == info.iterations[3] == 0
+    for t in range(5):
+        xt, it, et = sim.forward(A[t : t + 1], p[t : t + 1], x0=x0[t : t + 1])
+        assert (xt[0] - xb[t]).abs().max() < 1e-9
+        assert it.iterations[0] == info.iterations[t] and it.converged[0]
+        assert abs(it.energy[0] - info.energy[t]) <= 1e-9 * max(1.0, abs(it.energy[0]))
+        assert (et.F[:, :, 0] - eq.F[:, :, t]).abs().max() < 1e-9 and (et.R[:, :, 0] - eq.R[:, :, t]).abs().max() < 1e-9
+
+
 def test_non_convergence_names_the_frames(device):
     m, fixed = bar()
     gen = torch.Generator().manual_seed(11)

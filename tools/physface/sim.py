@@ -344,17 +344,36 @@ class ShapeTargetingSim:
             t_local += time.perf_counter() - t0
             xf = x[:, self.free]
             res = grad.flatten(1).norm(dim=1) / scale
-            converged = (res <= cfg.rtol) | (res * scale <= self.gradient_floor)
             iterations = torch.zeros(T, dtype=torch.int64, device=self.device)
+            # the frames still iterating (the working set): a converged frame leaves it, its state written to the
+            # full-batch outputs, so the next iterations cost only the frames that are left
+            out = {"xf": xf.clone(), "F": F.clone(), "R": R.clone(), "E": E.clone(), "res": res.clone()}
+            work = torch.arange(T, device=self.device)
+            Aw, pw, sw = A, p, scale
             m = cfg.anderson
             dF_hist: list[torch.Tensor] = []
             dG_hist: list[torch.Tensor] = []
             f_prev = g_prev = None
             rejections = 0
+
+            def retire(done):  # write the frames `done` of the working set to the outputs
+                j = work[done]
+                out["xf"][j], out["F"][:, :, j], out["R"][:, :, j] = xf[done], F[:, :, done], R[:, :, done]
+                out["E"][j], out["res"][j] = E[done], res[done]
+
             for _ in range(cfg.max_iter):
-                if bool(converged.all()):
+                done = (res <= cfg.rtol) | (res * sw <= self.gradient_floor)
+                if bool(done.any()):
+                    retire(done)
+                    keep = (~done).nonzero().ravel()
+                    work, xf, F, R, E, b, res, sw = (work[keep], xf[keep], F[:, :, keep], R[:, :, keep], E[keep],
+                                                     b[keep], res[keep], sw[keep])  # fmt: skip
+                    Aw, pw = Aw[:, :, keep], _sel(pw, keep)
+                    dF_hist, dG_hist = [h[keep] for h in dF_hist], [h[keep] for h in dG_hist]
+                    if f_prev is not None:
+                        f_prev, g_prev = f_prev[keep], g_prev[keep]
+                if not len(work):
                     break
-                active = ~converged
                 t1 = time.perf_counter()
                 g = self._solve(b)  # plain PD iterate
                 t_solve += time.perf_counter() - t1
@@ -371,16 +390,16 @@ class ShapeTargetingSim:
                     if dF_hist:
                         x_new = g - _anderson_correction(dF_hist, dG_hist, fcur).reshape(g.shape)
                 t1 = time.perf_counter()
-                Fn, Rn, En, bn, gradn = self.local_step(self._full(x_new), A, p, R0=R)
+                Fn, Rn, En, bn, gradn = self.local_step(self._full(x_new), Aw, pw, R0=R)
                 if m > 0 and dF_hist:
-                    worse = active & (En > E + 1e-12 * E.abs().clamp_min(1e-300))
+                    worse = En > E + 1e-12 * E.abs().clamp_min(1e-300)
                     if bool(worse.any()):
                         rejections += int(worse.sum())
                         idx = worse.nonzero().ravel()
                         x_new = x_new.clone()
                         x_new[idx] = g[idx]
                         Fs, Rs, Es, bs, grads = self.local_step(
-                            self._full(g[idx]), A[:, :, idx], _sel(p, idx), R0=R[:, :, idx]
+                            self._full(g[idx]), Aw[:, :, idx], _sel(pw, idx), R0=R[:, :, idx]
                         )
                         Fn[:, :, idx], Rn[:, :, idx], En[idx], bn[idx], gradn[idx] = Fs, Rs, Es, bs, grads
                         # restart the history of those frames
@@ -388,24 +407,14 @@ class ShapeTargetingSim:
                             for hk in hist:
                                 hk[idx] = 0.0
                 t_local += time.perf_counter() - t1
-                keep = converged  # frames already converged stay as they are
-                if bool(keep.any()):
-                    k = keep.nonzero().ravel()
-                    x_new = x_new.clone()
-                    x_new[k] = xf[k]
-                    Fn[:, :, k], Rn[:, :, k], En[k], bn[k], gradn[k] = (
-                        F[:, :, k],
-                        R[:, :, k],
-                        E[k],
-                        b[k],
-                        grad[k],
-                    )
-                xf, F, R, E, b, grad = x_new, Fn, Rn, En, bn, gradn
-                iterations += active.long()
-                res = grad.flatten(1).norm(dim=1) / scale
+                xf, F, R, E, b = x_new, Fn, Rn, En, bn
+                iterations[work] += 1
+                res = gradn.flatten(1).norm(dim=1) / sw
                 if not bool(torch.isfinite(res).all()):
                     break
-                converged = converged | (res <= cfg.rtol) | (res * scale <= self.gradient_floor)
+            retire(torch.ones(len(work), dtype=torch.bool, device=self.device))
+            xf, F, R, E, res = out["xf"], out["F"], out["R"], out["E"], out["res"]
+            converged = (res <= cfg.rtol) | (res * scale <= self.gradient_floor)
             x = self._full(xf)
             res_c = res.cpu()
             info = SolveInfo(
