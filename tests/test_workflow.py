@@ -38,6 +38,21 @@ def test_every_rule_declares_threads_memory_and_runtime():
         assert "gpu=GPUS" in rules[name] and "--device {params.device}" in rules[name], name
 
 
+TORCH_STAGES = ("synth", "pretrain-mapping", "fit-lattice", "train-actuation", "evaluate-model", "infer")
+
+
+def test_every_torch_stage_runs_with_the_threads_its_rule_declares():
+    """A job's torch threads are its rule's ``threads`` (Snakemake's --set-threads reaches them), never the
+    machine's core count: torch's threads collapse on a loaded machine."""
+    seen = set()
+    for name, body in _rules().items():
+        for stage in TORCH_STAGES:
+            if re.search(rf'"physface {stage} ', body):
+                seen.add(stage)
+                assert "--threads {threads}" in body, name
+    assert seen == set(TORCH_STAGES)
+
+
 @pytest.mark.parametrize("device", ["cpu", "cuda"])
 def test_the_slurm_profile_requests_what_each_job_declares(tmp_path, device):
     if SNAKEMAKE is None:

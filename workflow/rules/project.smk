@@ -60,4 +60,5 @@ rule pretrain_mapping:
     shell:
         "physface pretrain-mapping --face {input.face} --skull {input.skull} --mandible {input.mandible}"
         " --template {input.template} --config '{params.config}' --seed {params.seed} --device {params.device}"
+        " --threads {threads}"
         " --out-model {output.model} --out-meta {output.meta} --out-report {output.report} -v --no-progress 2> {log}"

@@ -37,4 +37,4 @@ rule synth:
         capture=lambda wildcards, output: os.path.dirname(output.face),
     shell:
         "physface synth --identity {wildcards.identity} --config '{params.config}'"
-        " --out-capture {params.capture} --out-truth {output.truth} -v --no-progress 2> {log}"
+        " --out-capture {params.capture} --out-truth {output.truth} --threads {threads} -v --no-progress 2> {log}"

@@ -27,8 +27,10 @@ log = logging.getLogger("physface.pretrain_mapping")
 @click.option("--out-meta", required=True, type=OUT_FILE, help="Output mapping.json (sidecar).")
 @click.option("--out-report", required=True, type=OUT_FILE, help="Output mapping_report.json.")
 @click.option("--config", "config_json", default=None, help="MappingConfig fields as a JSON object.")
+@click.option("--threads", type=click.IntRange(min=1), default=1, show_default=True, help="Torch CPU threads.")
 @common_options
-def command(face, skull, mandible, template, out_model, out_meta, out_report, config_json, device, seed, progress):
+def command(face, skull, mandible, template, out_model, out_meta, out_report, config_json, threads, device, seed,
+            progress):  # fmt: skip
     """Pre-train the mapping phi(x) = x + MLP(x) from the identity's neutral meshes to the template (Eq. 2).
 
     Supervised by the face and bone vertices (topological correspondence) plus an elastic term
@@ -67,7 +69,7 @@ def command(face, skull, mandible, template, out_model, out_meta, out_report, co
     if not any(b in surfaces for b in BONES):
         log.info("no bones given: elastic samples inside the face within %g mm of the skin",
                  config.boneless_shell_depth_mm)  # fmt: skip
-    torch.set_num_threads(min(torch.get_num_threads(), 2))
+    torch.set_num_threads(threads)
     phi, meta, report = fit_mapping(surfaces, tpl, config, seed=seed, device=device, progress=progress, paths=paths)
     meta["inputs"] = {n: str(p) for n, p in paths.items() if p is not None}
 

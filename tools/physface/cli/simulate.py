@@ -45,8 +45,9 @@ log = logging.getLogger("physface.simulate")
 @click.option("--out", required=True, type=OUT_FILE, help="Output sim.npz.")
 @click.option("--config", "config_json", default=None, help="Simulator settings (SimConfig fields) as JSON.")
 @click.option("--batch", type=int, default=16, show_default=True, help="Frames solved together.")
+@click.option("--threads", type=click.IntRange(min=1), default=1, show_default=True, help="Torch CPU threads.")
 @common_options(seed=False)
-def command(hexmesh, embedding, actuation, jaw, fixed, ipc_lips, contact_json, out, config_json, batch, device,
+def command(hexmesh, embedding, actuation, jaw, fixed, ipc_lips, contact_json, out, config_json, batch, threads, device,
             progress):  # fmt: skip
     """Solve the quasi-static equilibrium of every frame of an actuation sequence.
 
@@ -65,8 +66,12 @@ def command(hexmesh, embedding, actuation, jaw, fixed, ipc_lips, contact_json, o
         physface simulate --hexmesh results/id0/voxelize/hexmesh.npz \\
             --embedding results/id0/voxelize/embedding.npz --actuation A.npz --jaw jaw.npz --out sim.npz
     """
+    import torch
+
     from ..sim import SimConfig
     from ..simulate import SimulationInputs, run_simulation
+
+    torch.set_num_threads(threads)
 
     try:
         cfg = SimConfig.from_dict(config_option(config_json))

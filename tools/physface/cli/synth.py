@@ -26,8 +26,9 @@ log = logging.getLogger("physface.synth")
     type=OUT_DIR,
     help="Ground-truth folder (results/{identity}/truth): read by evaluation only.",
 )
+@click.option("--threads", type=click.IntRange(min=1), default=1, show_default=True, help="Torch CPU threads.")
 @common_options(device=False, seed=False)
-def command(identity, config_json, out_capture, out_truth, progress):
+def command(identity, config_json, out_capture, out_truth, threads, progress):
     """Generate one synthetic identity: neutral meshes, K expressions and performances, simulated.
 
     The identity is a smooth deformation of a procedural template (or, with the config's template {"source":
@@ -46,7 +47,7 @@ def command(identity, config_json, out_capture, out_truth, progress):
 
     from ..synth import SynthConfig, generate_identity
 
-    torch.set_num_threads(1)  # one job per core (the rule asks for one thread)
+    torch.set_num_threads(threads)
     values = config_option(config_json)
     try:
         cfg = SynthConfig.from_dict(values)
