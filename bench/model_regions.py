@@ -24,6 +24,7 @@ import torch
 
 
 def region_errors(run: Path, model: str, name: str, ids: list[str]) -> None:
+    from physface.blendshapes import linear_rig
     from physface.cli.evaluate import load_inputs
     from physface.evaluate import held_out_frames, load_model, reconstruct
 
@@ -44,7 +45,7 @@ def region_errors(run: Path, model: str, name: str, ids: list[str]) -> None:
     truth = np.load(r / name / "truth/test.npz")["face_clean"]
     neutral = np.load(r / name / "capture/face.npz")["vertices"]
     E = np.load(r / name / "capture/expressions.npz")["face"]
-    rig = neutral + np.einsum("tk,kvd->tvd", w, E - neutral)
+    rig = linear_rig(neutral, E, w)
     motion = np.linalg.norm(truth - neutral, axis=-1).mean(0)
     print(f"{model} on {name}'s {len(w)} test frames [mm]")
     for label, P in ((model, pred), ("linear rig", rig)):

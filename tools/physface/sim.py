@@ -356,13 +356,16 @@ class ShapeTargetingSim:
             f_prev = g_prev = None
             rejections = 0
 
+            def met(res, scale):  # the forward stop, per frame
+                return (res <= cfg.rtol) | (res * scale <= self.gradient_floor)
+
             def retire(done):  # write the frames `done` of the working set to the outputs
                 j = work[done]
                 out["xf"][j], out["F"][:, :, j], out["R"][:, :, j] = xf[done], F[:, :, done], R[:, :, done]
                 out["E"][j], out["res"][j] = E[done], res[done]
 
             for _ in range(cfg.max_iter):
-                done = (res <= cfg.rtol) | (res * sw <= self.gradient_floor)
+                done = met(res, sw)
                 if bool(done.any()):
                     retire(done)
                     keep = (~done).nonzero().ravel()
@@ -414,7 +417,7 @@ class ShapeTargetingSim:
                     break
             retire(torch.ones(len(work), dtype=torch.bool, device=self.device))
             xf, F, R, E, res = out["xf"], out["F"], out["R"], out["E"], out["res"]
-            converged = (res <= cfg.rtol) | (res * scale <= self.gradient_floor)
+            converged = met(res, scale)
             x = self._full(xf)
             res_c = res.cpu()
             info = SolveInfo(

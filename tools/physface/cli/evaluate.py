@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import click
 
-from .options import OUT_DIR, check_per_identity, common_options
+from .options import OUT_DIR, check_per_identity, common_options, threads_option
 
 PER_IDENTITY = ("hexmesh", "embedding", "capture", "test", "meta", "weights", "mapping", "mapping_meta")
 
@@ -98,7 +98,7 @@ def parse_model(spec: str) -> tuple[str, str]:
 @click.option("--model", "models", multiple=True, required=True, help="NAME=model.pt (repeat per trained model).")
 @click.option("--model-meta", "model_metas", multiple=True, required=True, help="model.json, same order as --model.")
 @click.option("--out-dir", required=True, type=OUT_DIR, help="Output folder.")
-@click.option("--threads", type=int, default=1, show_default=True, help="Torch CPU threads.")
+@threads_option()
 @common_options
 def command(identities, hexmesh, embedding, capture, test, meta, weights, mapping, mapping_meta, models, model_metas,
             expressions, transfer_truth, retarget_truth, out_dir, threads, device, seed, progress):  # fmt: skip

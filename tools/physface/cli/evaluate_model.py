@@ -5,7 +5,7 @@ from __future__ import annotations
 import click
 
 from .evaluate import identity_options, load_inputs
-from .options import IN_FILE, OUT_DIR, common_options
+from .options import IN_FILE, OUT_DIR, common_options, threads_option
 
 
 @click.command("evaluate-model")
@@ -21,7 +21,7 @@ from .options import IN_FILE, OUT_DIR, common_options
               help="Its bases.npz (the training styles' actuation bases, which drive a held-out identity) "
                    "[beside the model].")  # fmt: skip
 @click.option("--out-dir", required=True, type=OUT_DIR, help="Output folder.")
-@click.option("--threads", type=int, default=1, show_default=True, help="Torch CPU threads.")
+@threads_option()
 @common_options(seed=False)
 def command(identities, hexmesh, embedding, capture, test, meta, weights, mapping, mapping_meta, expressions,
             transfer_truth, retarget_truth, model_spec, model_meta, model_bases, out_dir, threads, device,

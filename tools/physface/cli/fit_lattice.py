@@ -7,7 +7,7 @@ import logging
 
 import click
 
-from .options import IN_FILE, OUT_FILE, common_options, config_option, say
+from .options import IN_FILE, OUT_FILE, common_options, config_option, say, threads_option
 
 log = logging.getLogger("physface.inversion")
 
@@ -20,7 +20,7 @@ log = logging.getLogger("physface.inversion")
 @click.option("--out-report", type=OUT_FILE, default=None, help="Optional report.json.")
 @click.option("--config", "config_json", default=None, help="InversionConfig fields as a JSON object.")
 @click.option("--mu", type=float, default=1.0, show_default=True, help="Shape-targeting stiffness (simulate.mu).")
-@click.option("--threads", type=int, default=1, show_default=True, help="Torch CPU threads.")
+@threads_option()
 @common_options(device=False, seed=False)
 def command(hexmesh, embedding, capture, out_fit, out_report, config_json, mu, threads, progress):
     """Fit the lattice to every captured training frame: the start of physics-informed actuation training.

@@ -9,7 +9,7 @@ from pathlib import Path
 import click
 import numpy as np
 
-from .options import IN_FILE, OUT_DIR, common_options, config_option
+from .options import IN_FILE, OUT_DIR, common_options, config_option, threads_option
 
 log = logging.getLogger("physface.infer")
 
@@ -61,7 +61,7 @@ log = logging.getLogger("physface.infer")
               help="The identity's mandible mesh (capture/mandible.npz, or OBJ/PLY): the bone in anim.usdc, moved "
                    "by the model's jaw.")  # fmt: skip
 @click.option("--out-dir", required=True, type=OUT_DIR, help="Output folder.")
-@click.option("--threads", type=click.IntRange(min=1), default=1, show_default=True, help="Torch CPU threads.")
+@threads_option()
 @common_options(seed=False)
 def command(model, model_meta, model_bases, identity, hexmesh, embedding, meta, mapping, mapping_meta, expressions,
             style, weights, weights_key, frames, reference, ipc, friction, paralysis, osteotomy_scale, jaw_close_deg,

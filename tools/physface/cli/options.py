@@ -94,6 +94,12 @@ def check_per_identity(identities, **lists) -> None:
                                      param_hint="--" + key.replace("_", "-"))  # fmt: skip
 
 
+def threads_option(default: int = 1):
+    """``--threads``: torch CPU threads of a command that runs torch (the workflow passes its rule's ``threads``)."""
+    return click.option("--threads", type=click.IntRange(min=1), default=default, show_default=True,
+                        help="Torch CPU threads.")  # fmt: skip
+
+
 def common_options(func=None, *, device: bool = True, seed: bool = True):
     """Add ``-v/-q``, ``--no-progress`` and, where the command uses them, ``--device`` and ``--seed``; commit the
     command's outputs together (:func:`physface.io.outputs_together`), turn :class:`InputError` into one sentence

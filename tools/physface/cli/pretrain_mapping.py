@@ -8,7 +8,7 @@ from contextlib import ExitStack
 
 import click
 
-from .options import IN_FILE, OUT_FILE, common_options, config_option, say
+from .options import IN_FILE, OUT_FILE, common_options, config_option, say, threads_option
 
 log = logging.getLogger("physface.pretrain_mapping")
 
@@ -27,7 +27,7 @@ log = logging.getLogger("physface.pretrain_mapping")
 @click.option("--out-meta", required=True, type=OUT_FILE, help="Output mapping.json (sidecar).")
 @click.option("--out-report", required=True, type=OUT_FILE, help="Output mapping_report.json.")
 @click.option("--config", "config_json", default=None, help="MappingConfig fields as a JSON object.")
-@click.option("--threads", type=click.IntRange(min=1), default=1, show_default=True, help="Torch CPU threads.")
+@threads_option()
 @common_options
 def command(face, skull, mandible, template, out_model, out_meta, out_report, config_json, threads, device, seed,
             progress):  # fmt: skip

@@ -6,7 +6,7 @@ import logging
 
 import click
 
-from .options import IN_FILE, OUT_FILE, common_options, config_option
+from .options import IN_FILE, OUT_FILE, common_options, config_option, threads_option
 
 log = logging.getLogger("physface.simulate")
 
@@ -45,7 +45,7 @@ log = logging.getLogger("physface.simulate")
 @click.option("--out", required=True, type=OUT_FILE, help="Output sim.npz.")
 @click.option("--config", "config_json", default=None, help="Simulator settings (SimConfig fields) as JSON.")
 @click.option("--batch", type=int, default=16, show_default=True, help="Frames solved together.")
-@click.option("--threads", type=click.IntRange(min=1), default=1, show_default=True, help="Torch CPU threads.")
+@threads_option()
 @common_options(seed=False)
 def command(hexmesh, embedding, actuation, jaw, fixed, ipc_lips, contact_json, out, config_json, batch, threads, device,
             progress):  # fmt: skip

@@ -6,7 +6,7 @@ import logging
 
 import click
 
-from .options import OUT_DIR, common_options, config_option
+from .options import OUT_DIR, common_options, config_option, threads_option
 
 log = logging.getLogger("physface.synth")
 
@@ -26,7 +26,7 @@ log = logging.getLogger("physface.synth")
     type=OUT_DIR,
     help="Ground-truth folder (results/{identity}/truth): read by evaluation only.",
 )
-@click.option("--threads", type=click.IntRange(min=1), default=1, show_default=True, help="Torch CPU threads.")
+@threads_option()
 @common_options(device=False, seed=False)
 def command(identity, config_json, out_capture, out_truth, threads, progress):
     """Generate one synthetic identity: neutral meshes, K expressions and performances, simulated.

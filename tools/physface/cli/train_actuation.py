@@ -6,7 +6,7 @@ import logging
 
 import click
 
-from .options import IN_FILE, OUT_FILE, check_per_identity, common_options, config_option
+from .options import IN_FILE, OUT_FILE, check_per_identity, common_options, config_option, threads_option
 
 log = logging.getLogger("physface.train")
 
@@ -57,7 +57,7 @@ PER_IDENTITY = ("hexmesh", "embedding", "capture", "meta", "weights", "mapping",
 @click.option("--init-model", type=IN_FILE, default=None,
               help="Start from this trained model.pt (fine-tuning, e.g. with contact) instead of a fresh one.")
 @click.option("--init-meta", type=IN_FILE, default=None, help="Its model.json.")
-@click.option("--threads", type=int, default=2, show_default=True, help="Torch CPU threads.")
+@threads_option(default=2)
 @common_options
 def command(identities, hexmesh, embedding, capture, meta, weights, mapping, mapping_meta, lattice_fit, expressions,
             config_json, out_model, out_meta, out_log, out_curve, out_bases, checkpoint, resume, init_model, init_meta,
