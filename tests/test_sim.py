@@ -84,6 +84,23 @@ def test_polar_rotation_cold_and_warm(device):
     assert (Rw - R_true).abs().max() < 1e-12 and its <= 4
 
 
+def test_warm_polar_items_leave_the_iteration_on_their_own(device):
+    """Items warm-started at, near and far from their rotation in one batch: each meets the tolerance, the far
+    ones (an unsafe first step) through the cold path, and the items started at the answer are left there."""
+    gen = torch.Generator().manual_seed(3)
+    n, tol = 400, 1e-10
+    R_true = random_rotations(n, gen).to(device)
+    S = torch.randn(3, 3, n, generator=gen).to(device) * 0.3
+    S = pol.matmul(S, pol.transpose(S)) + 0.5 * torch.eye(3, device=device)[:, :, None]
+    M = pol.matmul(R_true, S)
+    size = torch.cat([torch.zeros(100), torch.full((100,), 1e-3), torch.full((100,), 0.2), torch.full((100,), 2.5)])
+    R0 = pol.matmul(R_true, pol.cayley(size.to(device) * torch.randn(3, n, generator=gen).to(device)))
+    R, its = pol.polar_rotation(M, R0, tol=tol)
+    err = (R - R_true).abs().amax(dim=(0, 1))
+    assert err.max() < tol and its >= 2
+    assert err[:100].max() < 1e-15
+
+
 def test_polar_rotation_of_inverted_matrices_is_a_proper_rotation(device):
     gen = torch.Generator().manual_seed(2)
     M = torch.randn(3, 3, 200, generator=gen).to(device)

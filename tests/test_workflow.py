@@ -129,3 +129,26 @@ import_ict: {{facekit: /nowhere/FaceXModel, bones: /nowhere/bones}}
     assert "--identity id3 " in ev and "--weights results/id3/project_blendshapes/weights.npz" in ev
     assert "--transfer-truth id3=results/id3/truth/transfer.npz" in ev
     assert "--model-bases results/all/train_actuation/CSWL/bases.npz" in ev
+
+
+def test_the_training_identities_stages_run_before_the_held_out_ones(tmp_path):
+    """Job priorities: every per-identity stage of a training identity, and the training, rank above the held-out
+    identity's stages, so that those run beside the training instead of before it."""
+    if SNAKEMAKE is None:
+        pytest.skip("snakemake is not installed")
+    cmd = [SNAKEMAKE, "-n", "--snakefile", str(ROOT / "Snakefile"), "--configfile", str(ROOT / "tests/e2e/config.yaml"),
+           "--directory", str(tmp_path), "--", "results/all/evaluate/main/table1.csv"]  # fmt: skip
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    priority = {}
+    for rule, body in re.findall(r"rule (\w+):\n(.*?)(?=\n\n|\n\[|\Z)", proc.stdout + proc.stderr, re.S):
+        w = re.search(r"wildcards: identity=(\w+)", body)
+        p = re.search(r"priority: (\d+)", body)
+        priority[(rule, w.group(1) if w else None)] = int(p.group(1)) if p else 0
+    per_identity = ("synth", "voxelize", "project_blendshapes", "pretrain_mapping")
+    for rule in per_identity:
+        assert priority[(rule, "id3")] == 0, rule  # id3 is the tiny set's held-out identity
+        for identity in ("id0", "id1", "id2"):
+            assert priority[(rule, identity)] == 1, (rule, identity)
+    assert all(priority[("fit_lattice", i)] == 1 for i in ("id0", "id1", "id2"))
+    assert priority[("train_actuation", None)] == 1

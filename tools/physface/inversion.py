@@ -116,8 +116,8 @@ def fit_lattice(mesh: HexMesh, W_face: sp.spmatrix, bones: BoneAttachment | None
     if bones is not None:
         tgt = bones.targets(torch.as_tensor(jaws, dtype=torch.float64)).numpy()
         bone_err = np.linalg.norm(np.stack([bones.W @ xt for xt in x]) - tgt, axis=-1).mean(1)
-    F = deformation_gradients(mesh, torch.as_tensor(x))
-    inverted = (torch.linalg.det(F) <= 0).flatten(1).sum(1).numpy()
+    inverted = np.concatenate([(pol.det(deformation_gradients(mesh, torch.as_tensor(x[s : s + 64]), True)) <= 0)
+                               .flatten(1).sum(1).numpy() for s in range(0, max(T, 1), 64)])  # fmt: skip
     log.info("fitted %d frames: face %.4f mm mean (max frame %.4f), bones %.4f mm, %.1f iterations per frame, "
              "%d inverted Gauss points in all", T, face_err.mean(), face_err.max(), bone_err.mean(),
              iterations.mean(), inverted.sum())  # fmt: skip

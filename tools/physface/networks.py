@@ -253,8 +253,9 @@ class ConstraintGenerator(nn.Module):
         """N_A's raw output (T,n,6) at canonical points X (n,3) or (T,n,3) for codes m (T,M), blendweights b (T,K)."""
         if X.dim() == 2:
             X = X.expand(m.shape[0], -1, -1)
-        n = X.shape[1]
-        return self.actuation(X, m[:, None, :].expand(-1, n, -1), None if b is None else b[:, None].expand(-1, n, -1))
+        # m and b broadcast over the points (not expanded: the gradient of an expanded code would be a (T,n,...)
+        # tensor filled and summed per layer)
+        return self.actuation(X, m[:, None, :], None if b is None else b[:, None])
 
     def jaw_transform(self, z: torch.Tensor, offset: torch.Tensor | None = None) -> torch.Tensor:
         """(T,4,4) rigid transform in the canonical jaw frame; ``offset`` (T,6) is added to N_B's output (axis-angle

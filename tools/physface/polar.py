@@ -136,8 +136,10 @@ def polar_rotation(
 
     Cold: scaled Newton on M. Warm: Newton on the rotation itself, ``R <- R cay(w)`` with
     ``w = (tr(S) I - S)^-1 vee(Y - Y^T)``, ``Y = R^T M``, ``S = sym(Y)``: its convergence depends only on how far
-    R0 is from the answer (not on the stretch), so late PD iterations need one or two steps. Items where the
-    warm iteration is not safe (indefinite ``tr(S) I - S`` or a large first step) take the cold path.
+    R0 is from the answer (not on the stretch), so late PD iterations need one or two steps. An item leaves the
+    iteration once its step is below ``sqrt(tol)`` (its error after it is about the step squared), so the further
+    steps cost only the items that need them. Items where the warm iteration is not safe (``tr(S) I - S`` not
+    positive definite, or a large step) take the cold path.
     Returns (R, iterations used). ``tol`` bounds the error of R (max abs entry).
     """
     if R0 is None:
@@ -147,17 +149,22 @@ def polar_rotation(
     R = R0.reshape(3, 3, -1).clone()
     step_tol = tol**0.5
     unsafe = torch.zeros(M.shape[2], dtype=torch.bool, device=M.device)
-    Y = torch.empty_like(M)
+    active = None  # the items still iterating (None: all): an item whose step was below step_tol is done
     it = 0
     for it in range(1, max_iter + 1):
-        matmul(transpose(R), M, out=Y)
-        w, dB = _rotation_step(Y)
+        Ra, Ma = (R, M) if active is None else (R[:, :, active], M[:, :, active])
+        w, definite = _rotation_step(matmul(transpose(Ra), Ma))
         wmax = w.abs().amax(0)
-        unsafe |= (dB <= 0) | ~(wmax < 0.5)
-        w = torch.where(unsafe, 0.0, w)
-        R = matmul(R, cayley(w))
-        if float(torch.where(unsafe, 0.0, wmax).max()) <= step_tol:
+        bad = ~definite | ~(wmax < 0.5)
+        Ra = matmul(Ra, cayley(torch.where(bad, 0.0, w)))
+        if active is None:
+            R, unsafe = Ra, bad
+        else:
+            R[:, :, active], unsafe[active] = Ra, bad
+        more = (~bad & (wmax > step_tol)).nonzero().squeeze(1)
+        if not len(more):
             break
+        active = more if active is None else active[more]
     if bool(unsafe.any()):
         idx = unsafe.nonzero().squeeze(1)
         R[:, :, idx] = _newton_polar(M[:, :, idx], None, tol, max_iter)[0]
@@ -165,7 +172,9 @@ def polar_rotation(
 
 
 def _rotation_step(Y: torch.Tensor):
-    """Newton step w (3,n) for the rotation of Y = R^T M, and det(tr(S) I - S) (n,) for a safety check."""
+    """Newton step w (3,n) for the rotation of Y = R^T M, and whether ``B = tr(S) I - S`` is positive definite (n,)
+    (Sylvester's minors), the safety check: at a stationary point where S has two negative eigenvalues (R a half
+    turn away from the polar rotation) B is not, so an item that stays definite converges to the polar rotation."""
     s00, s11, s22 = Y[0, 0], Y[1, 1], Y[2, 2]
     s12 = 0.5 * (Y[1, 2] + Y[2, 1])
     s02 = 0.5 * (Y[0, 2] + Y[2, 0])
@@ -180,10 +189,11 @@ def _rotation_step(Y: torch.Tensor):
     c12 = b00 * s12 + s01 * s02
     dB = b00 * c00 - s01 * c01 - s02 * c02
     v0, v1, v2 = Y[2, 1] - Y[1, 2], Y[0, 2] - Y[2, 0], Y[1, 0] - Y[0, 1]
+    definite = (b00 > 0) & (c22 > 0) & (dB > 0)
     inv = 1.0 / torch.where(dB > 0, dB, 1.0)
     w = torch.stack([c00 * v0 + c01 * v1 + c02 * v2, c01 * v0 + c11 * v1 + c12 * v2,
                      c02 * v0 + c12 * v1 + c22 * v2]) * inv  # fmt: skip
-    return w, dB
+    return w, definite
 
 
 def cayley(w: torch.Tensor) -> torch.Tensor:

@@ -490,7 +490,7 @@ class ModelDriver:
         X = p.X if pts is None else p.X[pts]
         a = self.model.field(X, m, b)
         if p.basis is not None:
-            B = p.basis if pts is None else p.basis[:, pts]
+            B = p.basis if pts is None else p.basis.index_select(1, pts)  # (advanced indexing of dim 1 is ~10x slower)
             a = a + torch.einsum("tk,kni->tni", (b if c is None else c).to(B.dtype), B)
         return a
 
@@ -773,7 +773,7 @@ class Trainer(ModelDriver):
             else:
                 pts = torch.randint(0, p.X.shape[0], (min(cfg.fit_points, p.X.shape[0]),), generator=self.rng)
                 a = self.field(k, m, b, pts, c)
-                value = surrogate = (((a - p.fit_target[loc][:, pts]) ** 2) * wts).sum(-1).mean()
+                value = surrogate = (((a - p.fit_target[loc[:, None], pts]) ** 2) * wts).sum(-1).mean()
             if p.fit_coef is not None and cfg.fit_coef_weight > 0:
                 coef = ((c[:, -p.fit_coef.shape[1] :] - p.fit_coef[loc]) ** 2).mean()
                 surrogate = surrogate + cfg.fit_coef_weight * coef

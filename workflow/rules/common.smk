@@ -7,6 +7,7 @@ import sys
 import difflib
 
 import yaml
+import snakemake.rules
 from snakemake.exceptions import WorkflowError
 from snakemake.utils import validate
 
@@ -92,6 +93,19 @@ SCORED_HELDOUT = [
         )
     )
 ]
+
+
+def training_first(wildcards):
+    """Job priority of a per-identity stage: the training identities' stages before the held-out ones', so that
+    the training starts as early as it can and the held-out identities are made on the cores it leaves free.
+    """
+    return 1 if wildcards.identity in TRAIN_IDENTITIES else 0
+
+
+# a function as a rule's priority needs a Snakemake that takes one (9.x); an older one runs them in any order
+IDENTITY_PRIORITY = (
+    training_first if hasattr(snakemake.rules.Rule, "expand_priority") else 0
+)
 
 
 def names_regex(names):

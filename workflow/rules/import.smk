@@ -21,6 +21,7 @@ rule import_ict:
         "benchmarks/import_ict/{identity}.tsv"
     wildcard_constraints:
         identity=names_regex(ICT_IDENTITIES),
+    priority: IDENTITY_PRIORITY
     conda:
         "../envs/physface.yaml"
     threads: 1
@@ -62,6 +63,7 @@ rule import_capture:
         "benchmarks/import_capture/{identity}.tsv"
     wildcard_constraints:
         identity=names_regex(CAPTURE_IDENTITIES),
+    priority: IDENTITY_PRIORITY
     conda:
         "../envs/physface.yaml"
     threads: 1

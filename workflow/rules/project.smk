@@ -18,6 +18,7 @@ rule project_blendshapes:
         "logs/project_blendshapes/{identity}.log",
     benchmark:
         "benchmarks/project_blendshapes/{identity}.tsv"
+    priority: IDENTITY_PRIORITY
     conda:
         "../envs/physface.yaml"
     threads: 1
@@ -46,6 +47,7 @@ rule pretrain_mapping:
         "logs/pretrain_mapping/{identity}.log",
     benchmark:
         "benchmarks/pretrain_mapping/{identity}.tsv"
+    priority: IDENTITY_PRIORITY
     conda:
         "../envs/physface.yaml"
     threads: 1

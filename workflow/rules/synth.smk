@@ -26,6 +26,7 @@ rule synth:
         "benchmarks/synth/{identity}.tsv"
     wildcard_constraints:
         identity=names_regex(SYNTH_IDENTITIES),
+    priority: IDENTITY_PRIORITY
     conda:
         "../envs/physface.yaml"
     threads: 1

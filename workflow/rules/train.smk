@@ -21,6 +21,7 @@ rule fit_lattice:
         "logs/fit_lattice/{identity}.log",
     benchmark:
         "benchmarks/fit_lattice/{identity}.tsv"
+    priority: IDENTITY_PRIORITY
     conda:
         "../envs/physface.yaml"
     threads: 1
@@ -54,6 +55,7 @@ rule train_actuation:
         "logs/train_actuation/{model}.log",
     benchmark:
         "benchmarks/train_actuation/{model}.tsv"
+    priority: 1
     conda:
         "../envs/physface.yaml"
     threads: 2

@@ -17,6 +17,7 @@ rule voxelize:
         "logs/voxelize/{identity}.log",
     benchmark:
         "benchmarks/voxelize/{identity}.tsv"
+    priority: IDENTITY_PRIORITY
     conda:
         "../envs/physface.yaml"
     threads: 1
