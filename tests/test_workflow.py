@@ -136,6 +136,10 @@ def test_the_training_identities_stages_run_before_the_held_out_ones(tmp_path):
     identity's stages, so that those run beside the training instead of before it."""
     if SNAKEMAKE is None:
         pytest.skip("snakemake is not installed")
+    import snakemake.rules
+
+    if not hasattr(snakemake.rules.Rule, "expand_priority"):
+        pytest.skip("this Snakemake takes no function as a rule's priority (the workflow then runs without them)")
     cmd = [SNAKEMAKE, "-n", "--snakefile", str(ROOT / "Snakefile"), "--configfile", str(ROOT / "tests/e2e/config.yaml"),
            "--directory", str(tmp_path), "--", "results/all/evaluate/main/table1.csv"]  # fmt: skip
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
