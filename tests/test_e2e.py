@@ -84,6 +84,8 @@ def test_table1_has_every_variant_and_the_rig(run):
     again = disentanglement(ev["codes"], ev["labels"])
     assert scores["CSWL"]["knn_accuracy"] == pytest.approx(again["knn_accuracy"])
     assert scores["CSWL"]["silhouette"] == pytest.approx(again["silhouette"])
+    assert ev["embedding"].shape == (len(ev["labels"]), 2)  # the T-SNE panel, made by the model's evaluation
+    assert "embedding" not in np.load(run / "results/all/evaluate/models/CSWL-seed1/evaluation.npz")
     assert (run / "results/all/evaluate/main/tsne.png").stat().st_size > 1000
 
 

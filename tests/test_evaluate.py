@@ -160,7 +160,7 @@ def test_held_out_identities_are_retargeting_sources_and_unseen_transfer_targets
         ("transfer", "target", ""), ("retarget", "source", "")]  # fmt: skip
 
 
-def test_per_model_evaluations_gather_into_the_same_table(tmp_path):
+def test_per_model_evaluations_gather_into_the_same_table(tmp_path, monkeypatch):
     import json
 
     from physface.evaluate import (
@@ -185,6 +185,18 @@ def test_per_model_evaluations_gather_into_the_same_table(tmp_path):
     save_model_evaluation(res, tmp_path / "M")
     back = load_model_evaluation(tmp_path / "M")
     assert back["identities"] == ["a", "b"] and back["codes"].shape[0] == 2 * 8
+    # the style scores and the T-SNE come with the model's evaluation, and the report takes them as they are
+    assert back["embedding"].shape == (16, 2) and np.allclose(back["embedding"], res["embedding"])
+    assert back["disentanglement"] == direct["disentanglement"]["M"]
+    later = evaluate_model("M-seed1", tmp_path / "m.pt", tmp_path / "m.json", identities)  # a later seed: no panel
+    assert later["embedding"] is None and later["disentanglement"] == back["disentanglement"]
+    import physface.evaluate as evaluate
+
+    def no_recompute(*args, **kwargs):
+        raise AssertionError("the report recomputed what the evaluation stored")
+
+    monkeypatch.setattr(evaluate, "tsne", no_recompute)
+    monkeypatch.setattr(evaluate, "disentanglement", no_recompute)
     gathered = write_report([back], {n: w["test_residual_mm"] for n, (_, _, w) in identities.items()},
                             tmp_path / "gathered")  # fmt: skip
     assert gathered["table"][0][0] == "Linear Blendshape Rig"

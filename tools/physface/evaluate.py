@@ -189,15 +189,17 @@ def held_out_frames(train_data: IdentityData, test_capture: dict, test_weights: 
 
 
 def evaluate_model(name: str, model_path, meta_path, identities: dict, device="cpu", truth: dict | None = None,
-                   rigs: dict | None = None, bases_path=None) -> dict:  # fmt: skip
+                   rigs: dict | None = None, bases_path=None, seed: int = 0) -> dict:  # fmt: skip
     """One trained model on the held-out test sequences of its training identities.
 
     identities : name -> (training IdentityData, test capture dict, weights dict of project_blendshapes), its
     training identities and any held-out ones (cross-identity scores only); truth, rigs : see
     :func:`cross_identity`; bases_path : the model's bases.npz (default: beside ``model_path``), the training
-    styles' bases that drive a held-out identity. Returns {name, identities (trained on), frame_errors (T_all,)
-    [mm], codes (n*S, M) and labels (n*S,) (multi-identity models; else None), cross (list of cross-identity
-    rows)}.
+    styles' bases that drive a held-out identity; seed : the T-SNE's. Returns {name, identities (trained on),
+    frame_errors (T_all,) [mm], codes (n*S, M) and labels (n*S,), disentanglement (:func:`disentanglement` of
+    the codes) and embedding ((n*S, 2) T-SNE of the codes, the first seed's model only: the report's panel)
+    (multi-identity models; else None), cross (list of cross-identity rows)}. The style scores and the T-SNE
+    are made here, per model, so that models evaluated side by side share that work.
     """
 
     from .train import load_model_meta
@@ -216,10 +218,15 @@ def evaluate_model(name: str, model_path, meta_path, identities: dict, device="c
     e = np.concatenate(errs)
     log.info("%s: %.4f mm over %d test frames", name, e.mean(), len(e))
     out = {"name": name, "identities": list(trained_on), "frame_errors": e, "codes": None, "labels": None,
-           "cross": []}  # fmt: skip
+           "disentanglement": None, "embedding": None, "cross": []}  # fmt: skip
     if len(trained_on) > 1:
         train_w = np.concatenate([identities[n][2]["train_weights"] for n in trained_on])
         out["codes"], out["labels"] = modulation_codes(ev, train_w)
+        out["disentanglement"] = disentanglement(out["codes"], out["labels"], seed=seed)
+        log.info("%s codes: kNN %.3f, silhouette %.3f", name, out["disentanglement"]["knn_accuracy"],
+                 out["disentanglement"]["silhouette"])  # fmt: skip
+        if seed_base(name) == name:  # one T-SNE panel per model (its first seed)
+            out["embedding"] = tsne(out["codes"], seed=seed)
 
         def unseen(target: str) -> Inference:
             d, test, w = identities[target]
@@ -234,7 +241,8 @@ def evaluate_model(name: str, model_path, meta_path, identities: dict, device="c
 
 
 def save_model_evaluation(result: dict, out_dir) -> None:
-    """``out_dir``/evaluation.npz (frame_errors, codes, labels) + evaluation.json (name, identities, cross)."""
+    """``out_dir``/evaluation.npz (frame_errors, codes, labels, embedding) + evaluation.json (name, identities,
+    cross, disentanglement)."""
     import json
     from pathlib import Path
 
@@ -244,14 +252,20 @@ def save_model_evaluation(result: dict, out_dir) -> None:
     arrays = {"frame_errors": result["frame_errors"]}
     if result["codes"] is not None:
         arrays.update(codes=result["codes"], labels=result["labels"])
+    if result.get("embedding") is not None:
+        arrays["embedding"] = result["embedding"]
+    meta = {k: result[k] for k in ("name", "identities", "cross")}
+    if result.get("disentanglement") is not None:
+        meta["disentanglement"] = result["disentanglement"]
     with outputs_together():
         save_npz(out_dir / "evaluation.npz", arrays)
         with atomic_path(out_dir / "evaluation.json") as tmp:
-            tmp.write_text(json.dumps({k: result[k] for k in ("name", "identities", "cross")}, indent=1))
+            tmp.write_text(json.dumps(meta, indent=1))
 
 
 def load_model_evaluation(folder) -> dict:
-    """The result of :func:`save_model_evaluation`."""
+    """The result of :func:`save_model_evaluation` (disentanglement and embedding None where the folder has
+    none: a single-identity model, a later seed's model or an older evaluation)."""
     from pathlib import Path
 
     from .io import InputError, load_json, load_npz
@@ -261,7 +275,8 @@ def load_model_evaluation(folder) -> dict:
         raise InputError(folder / "evaluation.json", "file not found (not an evaluate-model output folder)")
     meta = load_json(folder / "evaluation.json", ("name", "identities", "cross"), what="evaluation.json")
     arr = load_npz(folder / "evaluation.npz", required=("frame_errors",))
-    return {**meta, "frame_errors": arr["frame_errors"], "codes": arr.get("codes"), "labels": arr.get("labels")}
+    return {**meta, "frame_errors": arr["frame_errors"], "codes": arr.get("codes"), "labels": arr.get("labels"),
+            "disentanglement": meta.get("disentanglement"), "embedding": arr.get("embedding")}
 
 
 def seed_base(name: str) -> str:
@@ -296,10 +311,11 @@ def write_report(results: list[dict], rig_residuals: dict[str, np.ndarray], out_
     scores, embeddings, cross = {}, {}, []
     for r in results:
         per_frame[r["name"]] = r["frame_errors"]
-        if r["codes"] is not None:
-            scores[r["name"]] = disentanglement(r["codes"], r["labels"], seed=seed)
+        if r["codes"] is not None:  # the scores and T-SNE of evaluate_model; made here for a result without them
+            scores[r["name"]] = r.get("disentanglement") or disentanglement(r["codes"], r["labels"], seed=seed)
             if seed_base(r["name"]) == r["name"]:  # one T-SNE panel per model (its first seed)
-                embeddings[r["name"]] = (tsne(r["codes"], seed=seed), r["labels"])
+                emb = r.get("embedding")
+                embeddings[r["name"]] = (tsne(r["codes"], seed=seed) if emb is None else emb, r["labels"])
         cross += r["cross"]
     fmt_std = lambda v: "" if v is None else f"{v:.6f}"  # noqa: E731
     with outputs_together():  # every report file or none
@@ -338,7 +354,7 @@ def run_evaluation(models: list[tuple[str, str, str]], identities: dict[str, tup
     """
     from tqdm.auto import tqdm
 
-    results = [evaluate_model(name, mp, mm, identities, device=device, truth=truth, rigs=rigs)
+    results = [evaluate_model(name, mp, mm, identities, device=device, truth=truth, rigs=rigs, seed=seed)
                for name, mp, mm in tqdm(models, desc="evaluate", disable=not progress)]  # fmt: skip
     trained = {n for r in results for n in r["identities"]}
     rig = {n: w["test_residual_mm"] for n, (_, _, w) in identities.items() if n in trained}

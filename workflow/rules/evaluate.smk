@@ -4,7 +4,7 @@
 #        experiments.cross_identity the same of each held-out synthetic identity in a scored pair (a retargeting
 #        source onto a training identity, or a transfer target in a training identity's style).
 # Makes: results/all/evaluate/models/{model}/evaluation.{npz,json} (one model: test errors, modulation codes,
-#        cross-identity errors; models evaluate side by side) and results/all/evaluate/{table}/{table1.csv,
+#        their style scores and T-SNE, cross-identity errors; models evaluate side by side) and results/all/evaluate/{table}/{table1.csv,
 #        table1.md, errors.npz, scatter.png, tsne.png, disentanglement.json, cross_identity.csv}
 #        ({table}: main - the models of experiments.variants; table1 - every Table 1 model).
 
@@ -30,10 +30,11 @@ rule evaluate_model:
         device=DEVICE,
         args=lambda wildcards, input: evaluate_args(input, wildcards.model),
         out_dir=lambda wildcards, output: os.path.dirname(output.npz),
+        seed=config["seed"],
     shell:
         "physface evaluate-model {params.args} --model {wildcards.model}={input.models[0]} --model-meta {input.model_metas[0]}"
         " --model-bases {input.model_bases[0]}"
-        " --threads {threads} --device {params.device} --out-dir {params.out_dir}"
+        " --threads {threads} --device {params.device} --seed {params.seed} --out-dir {params.out_dir}"
         " -v --no-progress 2> {log}"
 
 

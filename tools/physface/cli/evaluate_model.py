@@ -22,16 +22,17 @@ from .options import IN_FILE, OUT_DIR, common_options, threads_option
                    "[beside the model].")  # fmt: skip
 @click.option("--out-dir", required=True, type=OUT_DIR, help="Output folder.")
 @threads_option()
-@common_options(seed=False)
+@common_options
 def command(identities, hexmesh, embedding, capture, test, meta, weights, mapping, mapping_meta, expressions,
-            transfer_truth, retarget_truth, model_spec, model_meta, model_bases, out_dir, threads, device,
+            transfer_truth, retarget_truth, model_spec, model_meta, model_bases, out_dir, threads, device, seed,
             progress):  # fmt: skip
     """Evaluate one trained model (what `physface evaluate` does per model), for `physface evaluate-report`.
 
     Writes evaluation.npz (frame_errors: per test frame of its training identities [mm]; codes, labels: the
-    modulation codes of every training blendweight vector with each style code) and evaluation.json (name,
-    identities, cross: style-transfer and retargeting rows against the given truth, held-out identities among
-    --identity as retargeting sources and transfer targets).
+    modulation codes of every training blendweight vector with each style code; embedding: their T-SNE (--seed),
+    for a model name without a -seedN suffix) and evaluation.json (name, identities, disentanglement: the codes'
+    kNN style accuracy and silhouette; cross: style-transfer and retargeting rows against the given truth,
+    held-out identities among --identity as retargeting sources and transfer targets).
 
     Example:
 
@@ -57,4 +58,4 @@ def command(identities, hexmesh, embedding, capture, test, meta, weights, mappin
     data, cross, rigs = load_inputs(identities, hexmesh, embedding, capture, test, meta, weights, mapping,
                                     mapping_meta, expressions, transfer_truth, retarget_truth)  # fmt: skip
     save_model_evaluation(evaluate_model(name, model, model_meta, data, device=device, truth=cross, rigs=rigs,
-                                         bases_path=model_bases), out_dir)  # fmt: skip
+                                         bases_path=model_bases, seed=seed), out_dir)  # fmt: skip
