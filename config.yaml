@@ -102,6 +102,7 @@ synth:
   retarget_pairs: [[id0, id1], [id1, id0], [id0, id6], [id1, id6]]  # [target, source]: target geometry+style, source blendweights
   pair_frames: 50                 # transfer/retarget truth on the first 50 test frames
   contact_sheet: true             # render capture/contact_sheet.png
+  contact: {}                     # IPC at the truth's lips where the contact-free equilibrium intersects (ContactConfig fields; null: none)
 
 imported:                         # identities from real data (workflow/configs/ict.yaml has an example)
   train: {}                       # name: {source: ict, coefficients: FILE|[...], recordings: [CSV, ...]} or {source: capture, folder: DIR}

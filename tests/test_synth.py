@@ -133,6 +133,28 @@ def test_styles_differ_and_are_nonlinear(cfg, phys):
     assert np.abs(st(b1 + b2)[0] - lin).max() > 1e-3 or np.abs(st(2 * b1)[0] - 2 * st(b1)[0]).max() > 1e-3
 
 
+def test_truth_lips_pressed_together_are_solved_with_contact():
+    """A jaw closed beyond rest presses the lower lip through the upper one without contact; with synth.contact
+    that frame is solved with IPC (intersection-free, the lips moved apart) and the other frames of the sequence,
+    warm-started as before, come out as without contact."""
+    from physface.contact import surface_intersections, without_rest_intersections
+
+    angle = np.array([0.1, -0.1, 0.1])  # open, closed beyond rest, open again
+    faces, infos = {}, {}
+    for key, contact in (("free", None), ("ipc", {})):
+        phys = identity_physics(SynthConfig.from_dict({**TINY, "contact": contact}), "id0")
+        jaw = ph.jaw_transforms(phys.frame, angle, np.zeros(3))
+        faces[key], infos[key] = phys.solve(np.zeros((3, ph.M_MUSCLES)), jaw, np.zeros(3, np.int64))
+    tri = without_rest_intersections(phys.meshes["face"][0], phys.meshes["face"][1])
+    assert surface_intersections(faces["free"], tri)["intersecting"].tolist() == [False, True, False]
+    assert surface_intersections(faces["ipc"], tri)["intersecting"].tolist() == [False, False, False]
+    assert infos["ipc"]["contact"].tolist() == [False, True, False] and not infos["free"]["contact"].any()
+    assert not infos["ipc"]["contact_unconverged"].any()
+    moved = np.linalg.norm(faces["ipc"] - faces["free"], axis=-1)
+    assert moved[1].max() > 0.5 and moved[1][~phys.lip_mask].mean() < moved[1][phys.lip_mask].mean()
+    assert np.array_equal(faces["ipc"][[0, 2]], faces["free"][[0, 2]])
+
+
 def test_determinism(tmp_path):
     small = {**TINY, "n_expressions": 3, "contact_sheet": False, "n_train_frames": 2, "n_test_frames": 2}
     a = generate_identity(SynthConfig.from_dict(small), "id1")
@@ -172,7 +194,8 @@ def test_only_synth_and_evaluation_touch_truth():
      ({"transfer_pairs": [["id0", "nobody"]]}, "transfer_pairs"), ({"template": {"source": "scan"}}, "template"),
      ({"template": {"source": "ict", "bones": "b"}}, "template.facekit"),
      ({"template": {"source": "procedural", "bogus": 1}}, "template"),
-     ({"template": {"source": "ict", "facekit": "f", "bones": "b", "rest_jaw_open": 1.0}}, "rest_jaw_open")],
+     ({"template": {"source": "ict", "facekit": "f", "bones": "b", "rest_jaw_open": 1.0}}, "rest_jaw_open"),
+     ({"contact": {"dhat_mm": 0}}, "dhat_mm"), ({"contact": {"bogus": 1}}, "bogus"), ({"contact": 1}, "contact")],
 )  # fmt: skip
 def test_bad_config_values_are_refused(patch, key):
     with pytest.raises(ValueError, match=key):
@@ -238,6 +261,7 @@ def test_cli_writes_exactly_the_listed_files(tmp_path):
         load_npz(tru / "expressions.npz")["jaw_protrusion"][0]), atol=1e-9)  # fmt: skip
     tt = load_npz(tru / "test.npz")
     assert tt["blendweights"].shape == (TINY["n_test_frames"], K)
+    assert tt["contact"].dtype == bool and tt["contact"].shape == (TINY["n_test_frames"],)
     # the capture is the truth plus noise (and lip pushes on the recorded frames only)
     clean = tt["face_clean"]
     diff = te["face"] - clean

@@ -479,6 +479,15 @@ properties:
         description: 'Render the K expressions to capture/contact_sheet.png (false: a 1x1 placeholder image).'
         type: boolean
         default: true
+      contact:
+        description: >-
+          IPC contact at the lips of the ground truth (ContactConfig fields, as infer.contact; {} - its defaults):
+          a frame whose contact-free equilibrium makes the lip region intersect itself is solved again with the
+          barrier, so that no truth face interpenetrates; null - contact-free truth.
+        type: [object, "null"]
+        default: {}
+        if: {type: object}
+        then: {$ref: "#/properties/infer/properties/contact"}
       template:
         description: >-
           The canonical template every synthetic identity deforms - procedural (the generator's own mask, built

@@ -174,6 +174,11 @@ class SynthConfig:
     """Test frames with transfer/retarget truth: the first min(pair_frames, n_test_frames) of the test curves."""
     contact_sheet: bool = True
     """Render the K expressions to capture/contact_sheet.png (off-screen pyvista); false: a 1x1 placeholder."""
+    contact: dict | None = field(default_factory=dict)
+    """IPC contact at the lips of the ground truth (:class:`physface.contact.ContactConfig` fields; {}: its
+    defaults; null: none): a frame whose contact-free equilibrium makes the lip region intersect itself is solved
+    again with the barrier, so that no truth face interpenetrates, as no real one does (the capture's pushed lips
+    are then the only interpenetration, the tracking artefact contact should undo)."""
     template: TemplateConfig | dict = field(default_factory=_default_template)
     """The canonical template (:class:`TemplateConfig` as a mapping): {source: procedural} (default) or {source:
     ict, facekit: DIR, bones: DIR, coefficients: FILE or [...]}; becomes a TemplateConfig."""
@@ -238,6 +243,10 @@ class SynthConfig:
             )
         if not isinstance(self.contact_sheet, bool):
             raise ValueError(f"contact_sheet must be true or false, got {self.contact_sheet!r}")
+        if self.contact is not None:
+            if not isinstance(self.contact, dict):
+                raise ValueError(f"contact must be a mapping of contact settings or null, got {self.contact!r}")
+            self.contact_config()  # its own checks
         ids = self.identities
         if not isinstance(ids, dict) or set(ids) != {"train", "heldout"}:
             raise ValueError(f"identities must be an object with exactly the keys train and heldout, got {ids!r}")
@@ -272,6 +281,12 @@ class SynthConfig:
 
         return SimConfig(rtol=self.rtol, max_iter=self.max_iter, anderson=self.anderson,
                          attachment_weight=self.attachment_weight)  # fmt: skip
+
+    def contact_config(self):
+        """The truth's ContactConfig (None: contact-free truth)."""
+        from ..contact import ContactConfig
+
+        return None if self.contact is None else ContactConfig.from_dict(self.contact)
 
     def build_template(self) -> Template:
         """The canonical template of :attr:`template` (cached per process)."""
@@ -344,7 +359,10 @@ class IdentityPhysics:
     sim_config: object
     report: object
     batch: int
+    lip_mask: np.ndarray | None = None  # (V,) bool, the template's; with contact: the barrier's region
+    contact: object = None  # ContactConfig of the truth's lips, or None
     _sim: object = None
+    _solver: object = None
     _targets: object = None
     _inputs: object = None
     _Wf: object = None
@@ -354,6 +372,10 @@ class IdentityPhysics:
         """Face surfaces (T,V,3) [mm] of frames with activations act (T,M) and mandible transforms jaw (T,4,4).
 
         Frames with the same ``sequence`` label are warm-started from the previous batch (None: each from rest).
+        With ``contact``, a frame whose contact-free equilibrium makes the lip proxy intersect itself is solved
+        again with IPC (from the collision-free part of the way from rest to it). The info holds ``iterations``
+        (T,) PD iterations, ``contact`` (T,) bool the frames solved with IPC and ``contact_unconverged`` (T,) bool
+        those of them that missed the contact tolerance (kept, with a warning).
         """
         from ..simulate import SimulationInputs, build_simulator
 
@@ -362,10 +384,16 @@ class IdentityPhysics:
             self._inputs = SimulationInputs(self.hexmesh, np.zeros((0, H, 8, 3, 3)), self.embedding, jaw=jaw)
             self._sim, self._targets = build_simulator(self._inputs, self.sim_config)
             self._Wf = self.embedding["face"].matrix(self.hexmesh.hexes, self.hexmesh.n_nodes)
+            if self.contact is not None:
+                from ..contact import ContactSolver
+
+                self._solver = ContactSolver.for_lips(self._sim, self._Wf, self.meshes["face"][1], self.lip_mask,
+                                                      self.contact)  # fmt: skip
         self._inputs.jaw = np.asarray(jaw, np.float64)  # read by the targets closure
         sim = self._sim
         faces = np.empty((T, self._Wf.shape[0], 3))
         its = np.zeros(T, np.int64)
+        in_contact, unconverged = np.zeros(T, bool), np.zeros(T, bool)
         seq = np.arange(T) if sequence is None else np.asarray(sequence)
         batches = []
         for s in np.unique(seq):
@@ -398,11 +426,30 @@ class IdentityPhysics:
                 if far.any():
                     x0[torch.as_tensor(far)] = sim.rest
             x, info, _ = sim.forward(A, self._targets(frames), x0=x0)
-            faces[frames] = np.stack([self._Wf @ xn for xn in x.numpy()])
+            xs = x.numpy().copy()  # the frames' nodes; the warm starts stay on the contact-free equilibria
+            if self._solver is not None:
+                for i, f in enumerate(frames):
+                    if self._solver.has_intersections(xs[i]):
+                        xs[i], in_contact[f], unconverged[f] = self._contact_solve(A[i : i + 1], f, xs[i])
+            faces[frames] = np.stack([self._Wf @ xn for xn in xs])
             its[frames] = info.iterations
             if sequence is not None:
                 hist = (hist + [(int(f), x[i]) for i, f in enumerate(frames)])[-2:]
-        return faces, {"iterations": its}
+        if unconverged.any():
+            log.warning("%s: %d of %d frames solved with contact missed its tolerance (kept): %s", desc,
+                        int(unconverged.sum()), int(in_contact.sum()),
+                        np.flatnonzero(unconverged).tolist())  # fmt: skip
+        return faces, {"iterations": its, "contact": in_contact, "contact_unconverged": unconverged}
+
+    def _contact_solve(self, A: np.ndarray, frame: int, x_free: np.ndarray) -> tuple[np.ndarray, bool, bool]:
+        """Frame ``frame`` with IPC at the lips, started on the way from rest to its contact-free equilibrium
+        ``x_free`` (N,3): (nodes, True, unconverged). The next frames warm-start from ``x_free``, as without
+        contact, so that a contact frame leaves the others' equilibria as they are (the energy has more than one
+        minimum where the lips move far: a start beside the barrier's solution can end in another one)."""
+        solver = self._solver
+        start = solver.toward(self.hexmesh.nodes, x_free)
+        x, stats = solver.solve(torch.as_tensor(A), self._targets(np.array([frame])), start)
+        return x, True, not stats.converged
 
 
 def identity_physics(config: SynthConfig, name: str) -> IdentityPhysics:
@@ -424,7 +471,7 @@ def identity_physics(config: SynthConfig, name: str) -> IdentityPhysics:
     G = ph.fibre_exponents(w, d_id)
     frame = jaw_frame(params, tpl.jaw_origin, tpl.jaw_axis)
     return IdentityPhysics(name, params, meshes, hexmesh, emb, frame, G, config.sim_config(), report,
-                           int(config.batch))  # fmt: skip
+                           int(config.batch), tpl.lip_mask.copy(), config.contact_config())  # fmt: skip
 
 
 # ------------------------------------------------------------------------------------------ the whole identity
@@ -498,12 +545,14 @@ def generate_identity(config: SynthConfig, name: str, progress: bool = False) ->
     rng = rng_for(config.seed, "capture", name)
     truth_split, capture_split = {}, {}
     its = [info_e["iterations"]]
+    contacts = [(info_e["contact"], info_e["contact_unconverged"])]
     for split in ("train", "test"):
         b, seq = sample_curves(config, name, split)
         act, ang, pro = style(b)
         jaw = ph.jaw_transforms(phys.frame, ang, pro)
         face, info = phys.solve(act, jaw, seq, progress, desc=f"{name} {split}")
         its.append(info["iterations"])
+        contacts.append((info["contact"], info["contact_unconverged"]))
         T = len(b)
         n_pen = int(round(config.interpenetration_fraction * T))
         pen = np.zeros(T, bool)
@@ -513,7 +562,8 @@ def generate_identity(config: SynthConfig, name: str, progress: bool = False) ->
         noisy = _interpenetrate(noisy, tpl, phys.frame, np.flatnonzero(pen), config.interpenetration_depth_mm)
         capture_split[split] = {"face": noisy, "mandible": jaw, "sequence": seq}
         truth_split[split] = {"blendweights": b, "activations": act, "jaw_angle": ang, "jaw_protrusion": pro,
-                              "mandible": jaw, "face_clean": face, "interpenetrated": pen, "sequence": seq}  # fmt: skip
+                              "mandible": jaw, "face_clean": face, "interpenetrated": pen, "sequence": seq,
+                              "contact": info["contact"]}  # fmt: skip
     # --- cross-identity truth on the test curves
     Tt = min(config.pair_frames, config.n_test_frames)  # the pair truth covers the first Tt test frames
     b_test, seq_test = truth_split["test"]["blendweights"][:Tt], truth_split["test"]["sequence"][:Tt]
@@ -531,6 +581,7 @@ def generate_identity(config: SynthConfig, name: str, progress: bool = False) ->
             jw = ph.jaw_transforms(phys.frame, g, p)
             f, info = phys.solve(a, jw, sq, progress, desc=f"{name} {key} {src}")
             its.append(info["iterations"])
+            contacts.append((info["contact"], info["contact_unconverged"]))
             for k, v in (("blendweights", bb), ("activations", a), ("jaw_angle", g), ("jaw_protrusion", p),
                          ("mandible", jw), ("face", f)):  # fmt: skip
                 res[k].append(v)
@@ -577,14 +628,17 @@ def generate_identity(config: SynthConfig, name: str, progress: bool = False) ->
     if config.contact_sheet:
         out.sheet = render_contact_sheet(m["face"][0], m["face"][1], face_e, names, title=name)
     its = np.concatenate(its)
+    n_contact = int(sum(c.sum() for c, _ in contacts))
+    n_unconverged = int(sum(u.sum() for _, u in contacts))
     out.stats = {"identity": name, "n_hexes": hm.n_hexes, "n_nodes": hm.n_nodes,
                  "n_virtual_copies": phys.report.n_virtual_copies, "n_face_vertices": len(tpl.face_vertices),
                  "n_frames": int(len(its)), "iterations_mean": float(its.mean()), "iterations_max": int(its.max()),
+                 "n_contact_frames": n_contact, "n_contact_unconverged": n_unconverged,
                  "seconds_template": t_tpl, "seconds_voxelize_warp": t_vox, "seconds_simulate": t_sim,
                  "seconds_total": time.perf_counter() - t0, "cpu_seconds_total": time.process_time() - c0,
                  "torch_threads": torch_threads}  # fmt: skip
-    log.info("%s: %d frames simulated (PD iterations mean %.1f, max %d) in %.1f s total", name, len(its),
-             its.mean(), its.max(), out.stats["seconds_total"])  # fmt: skip
+    log.info("%s: %d frames simulated (PD iterations mean %.1f, max %d; %d with contact) in %.1f s total", name,
+             len(its), its.mean(), its.max(), n_contact, out.stats["seconds_total"])  # fmt: skip
     return out
 
 
