@@ -10,6 +10,10 @@ with IPC in the loop, then with IPC (``infer/finetuned/anim.npz``): mean per-ver
 the infer summary reports) and to the clean truth, the latter also on the pushed frames alone and on the lip
 mask alone, and the frames whose whole face self-intersects. Needs the DAG's ``reconstruct`` and ``finetuned``
 infer runs of the identities.
+
+With ``synth.contact`` (the default) the truth's own lips were solved with IPC where its contact-free
+equilibrium intersected (``contact`` in truth/test.npz): the error to the clean truth on those frames, and the
+frames where the truth itself intersects (none then), come as two more columns.
 """
 
 from __future__ import annotations
@@ -18,7 +22,9 @@ import sys
 
 import numpy as np
 
-COLUMNS = ("capture", "clean truth", "clean, pushed frames", "clean, lips", "intersecting frames")
+COLUMNS = ("capture", "clean truth", "clean, pushed frames", "clean, lips", "clean, truth-contact frames",
+           "intersecting frames")
+COUNT = len(COLUMNS) - 1  # the column of frame counts
 
 
 def scores(run: str, name: str) -> dict[str, tuple]:
@@ -35,9 +41,23 @@ def scores(run: str, name: str) -> dict[str, tuple]:
         to_cap = np.linalg.norm(face - cap[:T], axis=-1)
         to_clean = np.linalg.norm(face - clean[:T], axis=-1)
         on_pushed = to_clean[pushed[:T]].mean() if pushed[:T].any() else np.nan
+        touching = truth["contact"][:T] if "contact" in truth else np.zeros(T, bool)
+        on_touching = to_clean[touching].mean() if touching.any() else np.nan
         n_int = int(anim["intersecting"].sum())
-        out[key] = (to_cap.mean(), to_clean.mean(), on_pushed, to_clean[:, lips].mean(), n_int)
+        out[key] = (to_cap.mean(), to_clean.mean(), on_pushed, to_clean[:, lips].mean(), on_touching, n_int)
     return out
+
+
+def truth_intersections(run: str, name: str) -> tuple[int, int]:
+    """(frames where the clean test truth's whole face intersects itself, frames solved with contact)."""
+    from physface.contact import surface_intersections, without_rest_intersections
+
+    r = f"{run}/results/{name}"
+    face = np.load(f"{r}/capture/face.npz")
+    truth = np.load(f"{r}/truth/test.npz")
+    tri = without_rest_intersections(face["vertices"], face["faces"])
+    hits = surface_intersections(truth["face_clean"], tri)["intersecting"]
+    return int(hits.sum()), int(truth["contact"].sum()) if "contact" in truth else 0
 
 
 def main(run: str, names: list[str]) -> None:
@@ -48,8 +68,11 @@ def main(run: str, names: list[str]) -> None:
         cells = []
         for j in range(len(COLUMNS)):
             vals = [row[k][j] for k in "abc"] if row else [np.mean([r[k][j] for r in rows.values()]) for k in "abc"]
-            cells.append(" / ".join((f"{v:.0f}" if row else f"{v:.1f}") if j == 4 else f"{v:.4f}" for v in vals))
+            cells.append(" / ".join((f"{v:.0f}" if row else f"{v:.1f}") if j == COUNT else f"{v:.4f}" for v in vals))
         print(f"| {name} | " + " | ".join(cells) + " |")
+    print("\n| identity | the clean truth's intersecting test frames | its frames solved with contact |\n|---|---|---|")
+    for name in names:
+        print(f"| {name} | " + " | ".join(str(v) for v in truth_intersections(run, name)) + " |")
 
 
 if __name__ == "__main__":

@@ -281,6 +281,26 @@ def test_triangles_intersecting_at_rest_are_found_and_left_out_of_the_proxy():
     assert len(tri) == 1
 
 
+def test_triangles_closer_than_dhat_at_rest_are_left_out_of_the_proxy():
+    """A strip of two triangles 0.1 mm above another and a third strip far away: with dhat 0.2 mm the barrier
+    would hold the two close strips apart in every frame, so the proxy leaves their triangles out (and the
+    solver finds no pair within dhat at rest); with dhat 0.05 mm, or no dhat, every triangle stays."""
+    import scipy.sparse as sp
+    from physface.contact import lip_proxy, rest_contact_triangles
+
+    quad = np.array([[0, 0, 0], [2, 0, 0], [2, 2, 0], [0, 2, 0]], float)
+    V = np.concatenate([quad, quad + [0.5, 0.5, 0.1], quad + [10, 0, 0]])
+    F = np.concatenate([np.array([[0, 1, 2], [0, 2, 3]]) + 4 * k for k in range(3)])
+    np.testing.assert_array_equal(rest_contact_triangles(V, F, 0.2), [True] * 4 + [False] * 2)
+    assert not rest_contact_triangles(V, F, 0.05).any()
+    W = sp.eye(len(V), format="csr")
+    _, tri, used = lip_proxy(W, F, np.ones(len(V), bool), None, V, dhat_mm=0.2)
+    np.testing.assert_array_equal(used, [8, 9, 10, 11])
+    assert len(tri) == 2
+    assert len(lip_proxy(W, F, np.ones(len(V), bool), None, V, dhat_mm=0.05)[1]) == 6
+    assert len(lip_proxy(W, F, np.ones(len(V), bool), None, V)[1]) == 6
+
+
 def test_the_contact_preconditioner_is_the_inverse_of_elastic_plus_contact_matrix(device):
     """The Woodbury form over K's factorization (few vertices in contact) and the sparse factorization (many)
     both apply M^-1 with M = K (x) I3 + (Wc (x) I3)^T HB (Wc (x) I3), here with a random PSD HB on a few proxy

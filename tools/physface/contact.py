@@ -143,14 +143,46 @@ def without_rest_intersections(rest: np.ndarray, faces: np.ndarray, what: str = 
     return np.asarray(faces)[~bad]
 
 
+def rest_contact_triangles(rest: np.ndarray, tri: np.ndarray, dhat_mm: float) -> np.ndarray:
+    """(F,) bool: the triangles tri (F,3) of the surface ``rest`` (V,3) that the barrier would hold apart at rest,
+    found as ipctk's collision candidates within ``dhat_mm``, then again on what is left until none is (every
+    triangle holding a vertex of such a pair: the slit of a mouth that tapers shut at its corners)."""
+    import ipctk
+
+    bad = np.zeros(len(tri), bool)
+    for _ in range(10):
+        if bad.all():
+            break
+        t, used = reindexed(tri[~bad], len(rest))
+        P = np.asfortranarray(rest[used], dtype=np.float64)
+        mesh = ipctk.CollisionMesh(P, np.asfortranarray(ipctk.edges(t)), np.asfortranarray(t))
+        col = ipctk.NormalCollisions()
+        col.build(mesh, P, dhat_mm)
+        ids = np.unique(np.array([i for k in range(len(col)) for i in col[k].vertex_ids(mesh.edges, mesh.faces)],
+                                 dtype=np.int64))  # fmt: skip
+        ids = used[ids[ids >= 0]]
+        if not len(ids):
+            break
+        bad[~bad] = np.isin(tri[~bad], ids).any(axis=1)
+    return bad
+
+
 def lip_proxy(W_face: sp.spmatrix, faces: np.ndarray, lip_mask: np.ndarray, band_mm: float | None,
-              rest: np.ndarray):  # fmt: skip
+              rest: np.ndarray, dhat_mm: float | None = None):  # fmt: skip
     """Collision proxy of the lips: the rows of the face embedding of the submesh of the lip mask grown by
-    ``band_mm`` on the rest face ``rest`` (V,3), its triangles (less those intersecting the face at rest) and
-    vertices."""
+    ``band_mm`` on the rest face ``rest`` (V,3), its triangles and vertices. It leaves out the triangles that
+    intersect the face at rest and, given ``dhat_mm``, those closer than dhat at rest
+    (:func:`rest_contact_triangles`): contact cannot undo what the rest state already has, and a barrier on them
+    would push the face away from the model's in every frame."""
     if band_mm != 0.0:
         lip_mask = contact_region(rest, lip_mask, band_mm)
     tri, used = lip_submesh(without_rest_intersections(rest, faces), lip_mask)
+    if dhat_mm is not None:
+        close = rest_contact_triangles(rest, used[tri], dhat_mm)
+        if close.any():
+            log.warning("%d of %d triangles of the contact proxy lie within dhat_mm = %g of another at rest; contact "
+                        "leaves them out", int(close.sum()), len(tri), dhat_mm)  # fmt: skip
+            tri, used = lip_submesh(used[tri[~close]], lip_mask)
     return sp.csr_matrix(W_face)[used], tri, used
 
 
@@ -199,11 +231,12 @@ class ContactSolver:
                  config: ContactConfig | dict | None = None) -> ContactSolver:  # fmt: skip
         """The solver of the lips: the collision proxy is the embedded face's submesh of the lip mask grown by
         ``config.band_mm`` on the rest face (``W_face`` (V,N) the face embedding, ``faces`` its triangles,
-        ``lip_mask`` (V,) bool); ``config`` a ContactConfig or its fields. Inference, training and simulate set
-        up contact this one way."""
+        ``lip_mask`` (V,) bool), less the triangles intersecting or within ``config.dhat_mm`` of each other at
+        rest; ``config`` a ContactConfig or its fields. Inference, training, simulate and the generator's truth
+        set up contact this one way."""
         cfg = config if isinstance(config, ContactConfig) else ContactConfig.from_dict(config)
         W_face = sp.csr_matrix(W_face)
-        Wc, tri, _ = lip_proxy(W_face, faces, lip_mask, cfg.band_mm, W_face @ sim.mesh.nodes)
+        Wc, tri, _ = lip_proxy(W_face, faces, lip_mask, cfg.band_mm, W_face @ sim.mesh.nodes, cfg.dhat_mm)
         return cls(sim, Wc, tri, cfg)
 
     def __init__(self, sim: ShapeTargetingSim, proxy_weights: sp.spmatrix, proxy_faces: np.ndarray,

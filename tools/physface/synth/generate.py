@@ -394,6 +394,7 @@ class IdentityPhysics:
         faces = np.empty((T, self._Wf.shape[0], 3))
         its = np.zeros(T, np.int64)
         in_contact, unconverged = np.zeros(T, bool), np.zeros(T, bool)
+        last_contact: tuple | None = None  # (frame, nodes) of the last frame solved with contact
         seq = np.arange(T) if sequence is None else np.asarray(sequence)
         batches = []
         for s in np.unique(seq):
@@ -430,7 +431,12 @@ class IdentityPhysics:
             if self._solver is not None:
                 for i, f in enumerate(frames):
                     if self._solver.has_intersections(xs[i]):
-                        xs[i], in_contact[f], unconverged[f] = self._contact_solve(A[i : i + 1], f, xs[i])
+                        # from the previous frame's contact solution when it is this sequence's last frame
+                        # (contact frames come in runs), else from rest
+                        near = last_contact is not None and last_contact[0] == f - 1 and seq[f - 1] == seq[f]
+                        start = last_contact[1] if near else self.hexmesh.nodes
+                        xs[i], in_contact[f], unconverged[f] = self._contact_solve(A[i : i + 1], f, xs[i], start)
+                        last_contact = (int(f), xs[i])
             faces[frames] = np.stack([self._Wf @ xn for xn in xs])
             its[frames] = info.iterations
             if sequence is not None:
@@ -441,13 +447,15 @@ class IdentityPhysics:
                         np.flatnonzero(unconverged).tolist())  # fmt: skip
         return faces, {"iterations": its, "contact": in_contact, "contact_unconverged": unconverged}
 
-    def _contact_solve(self, A: np.ndarray, frame: int, x_free: np.ndarray) -> tuple[np.ndarray, bool, bool]:
-        """Frame ``frame`` with IPC at the lips, started on the way from rest to its contact-free equilibrium
-        ``x_free`` (N,3): (nodes, True, unconverged). The next frames warm-start from ``x_free``, as without
-        contact, so that a contact frame leaves the others' equilibria as they are (the energy has more than one
-        minimum where the lips move far: a start beside the barrier's solution can end in another one)."""
+    def _contact_solve(self, A: np.ndarray, frame: int, x_free: np.ndarray,
+                       origin: np.ndarray) -> tuple[np.ndarray, bool, bool]:  # fmt: skip
+        """Frame ``frame`` with IPC at the lips, started on the way from the collision-free ``origin`` (N,3) to
+        its contact-free equilibrium ``x_free`` (N,3): (nodes, True, unconverged). The next frames warm-start from
+        ``x_free``, as without contact, so that a contact frame leaves the others' equilibria as they are (the
+        energy has more than one minimum where the lips move far: a start beside the barrier's solution can end
+        in another one)."""
         solver = self._solver
-        start = solver.toward(self.hexmesh.nodes, x_free)
+        start = solver.toward(origin, x_free)
         x, stats = solver.solve(torch.as_tensor(A), self._targets(np.array([frame])), start)
         return x, True, not stats.converged
 
