@@ -2,6 +2,7 @@
 
     python bench/style_floor.py RUN_DIR [id1 id3 ...]
     python bench/style_floor.py RUN_DIR --transfer id0:id1 [id1:id0 ...]
+    python bench/style_floor.py RUN_DIR --frames HELD N1,N2,... [id1 id3 ...]
 
 Per synthetic identity, on its training capture (the last sequence held out: the training's validation frames;
 the test split is not read): the truth's channels (16 muscle activations, jaw angle and protrusion, truth/train.npz)
@@ -18,6 +19,13 @@ source's style map of the target's true test blendweights; a model gets the targ
 frames (truth/transfer.npz): the source's true style of the projected weights, the source's kernel map (fitted to
 the source's training frames, as above) of them, and the target's own kernel map (the own-style baseline); mean
 per-vertex distance to the transfer truth.
+
+``--frames HELD N1,N2,...``: the same bound against the number of training frames, on one held-out sequence. For
+a capture generated with more sequences than the default (its first sequences equal the default's), sequence
+HELD is held out (the default data's validation sequence: 11 of 12) and the maps are fitted on the first N
+sequences other than it (the kernel's width and ridge weight chosen on the last of them), then scored on the
+held sequence: channel error on all its frames, face error on its 10 evenly strided frames (as the training
+validates), with the linear rig's error on the same frames.
 """
 
 from __future__ import annotations
@@ -44,6 +52,11 @@ def main(run: str, names: list[str]) -> None:
     if names and names[0] == "--transfer":
         for pair in names[1:]:
             transfer_floor(run, cfg, *pair.split(":"))
+        return
+    if names and names[0] == "--frames":
+        held, counts = int(names[1]), [int(n) for n in names[2].split(",")]
+        for name in names[3:] or ["id1", "id3"]:
+            frames_floor(run, cfg, name, held, counts)
         return
     for name in names:
         identity_floor(run, cfg, name)
@@ -74,13 +87,17 @@ def kernel_map(run: str, name: str):
     t, w = np.load(f"{r}/truth/train.npz"), np.load(f"{r}/project_blendshapes/weights.npz")
     seq = t["sequence"]
     last = seq == seq[-1]
-    before = seq == seq[~last][-1]
-    y = channels(t)
-    bp, fit = w["train_weights"], ~last & ~before
+    return fit_kernel(w["train_weights"], channels(t), ~last, seq == seq[~last][-1])
+
+
+def fit_kernel(bp: np.ndarray, y: np.ndarray, train: np.ndarray, select: np.ndarray):
+    """A kernel ridge from projected weights to channels: width and ridge weight chosen on the frames ``select``
+    (fitted on ``train`` without them), then refitted on all of ``train``."""
+    fit = train & ~select
     best = min(((g, a) for g in (0.5, 1, 2, 4) for a in (1e-3, 1e-2, 1e-1)),
                key=lambda ga: float(((KernelRidge(kernel="rbf", gamma=ga[0] / 20, alpha=ga[1]).fit(bp[fit], y[fit])
-                                      .predict(bp[before]) - y[before]) ** 2).mean()))  # fmt: skip
-    return KernelRidge(kernel="rbf", gamma=best[0] / 20, alpha=best[1]).fit(bp[~last], y[~last])
+                                      .predict(bp[select]) - y[select]) ** 2).mean()))  # fmt: skip
+    return KernelRidge(kernel="rbf", gamma=best[0] / 20, alpha=best[1]).fit(bp[train], y[train])
 
 
 def transfer_floor(run: str, cfg: SynthConfig, target: str, source: str) -> None:
@@ -151,6 +168,41 @@ def identity_floor(run: str, cfg: SynthConfig, name: str) -> None:
     print(f"{name}: face error (capture / clean truth, mm) "
           + ", ".join(f"{k} {e[0]:.4f} / {e[1]:.4f}" for k, e in ((k, err(v)) for k, v in runs.items())),
           flush=True)  # fmt: skip
+
+
+def frames_floor(run: str, cfg: SynthConfig, name: str, held: int, counts: list[int]) -> None:
+    r = f"{run}/results/{name}"
+    t, w = np.load(f"{r}/truth/train.npz"), np.load(f"{r}/project_blendshapes/weights.npz")
+    face = np.load(f"{r}/capture/train.npz")["face"]
+    seq, y, bp = t["sequence"], channels(t), w["train_weights"]
+    others = [s for s in np.unique(seq) if s != held]
+    if max(counts) > len(others):
+        raise SystemExit(f"{r}/truth/train.npz: {len(others) + 1} sequences, {max(counts)} asked for beside {held}")
+    last = seq == held
+    idx = np.flatnonzero(last)
+    sel = idx[np.unique(np.linspace(0, len(idx) - 1, 10).round().astype(int))]
+    phys = identity_physics(cfg, name)
+    rig = float(w["train_residual_mm"][sel].mean())
+
+    def err(ch):
+        f = solve_face(phys, ch)
+        return np.linalg.norm(f - face[sel], axis=-1).mean(), np.linalg.norm(f - t["face_clean"][sel], axis=-1).mean()
+
+    cap, clean = err(y[sel])
+    print(
+        f"{name}: held sequence {held}, linear rig {rig:.4f} mm (capture) on its 10 frames; "
+        f"true channels {cap:.4f} / {clean:.4f} (capture / clean truth)",
+        flush=True,
+    )
+    for n in counts:
+        train = np.isin(seq, others[:n])
+        krr = fit_kernel(bp, y, train, seq == others[n - 1])
+        ridge = Ridge(alpha=0.1).fit(bp[train], y[train])
+        mse = {k: float(((m.predict(bp[last]) - y[last]) ** 2).mean()) for k, m in (("ridge", ridge), ("kernel", krr))}
+        e_r, e_k = err(ridge.predict(bp[sel])), err(krr.predict(bp[sel]))
+        print(f"{name}: {n} sequences ({int(train.sum())} frames): channel error ridge {mse['ridge']:.5f}, kernel "
+              f"{mse['kernel']:.5f}; face error (capture / clean truth, mm) ridge {e_r[0]:.4f} / {e_r[1]:.4f}, "
+              f"kernel {e_k[0]:.4f} / {e_k[1]:.4f} ({e_k[0] / rig:.3f}x the rig)", flush=True)  # fmt: skip
 
 
 if __name__ == "__main__":
