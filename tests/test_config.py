@@ -39,7 +39,9 @@ def _merged(*overlays):
     return cfg
 
 
-@pytest.mark.parametrize("overlays", [("ict.yaml",), ("ict_synth.yaml",), ("ict_synth.yaml", "ict_synth_short.yaml")])
+@pytest.mark.parametrize(
+    "overlays", [("ict.yaml",), ("ict_synth.yaml",), ("ict_synth.yaml", "ict_synth_short.yaml"), ("long_capture.yaml",)]
+)
 def test_the_shipped_configs_are_valid_and_build_every_stage(overlays):
     cfg = _merged(*overlays)
     jsonschema.validate(cfg, SCHEMA)
@@ -51,6 +53,11 @@ def test_the_shipped_configs_are_valid_and_build_every_stage(overlays):
         assert (cfg["synth"]["n_test_frames"], cfg["train_actuation"]["fit_steps"]) == (40, 400)
         assert cfg["experiments"]["table1_seeds"] == [0]
         assert cfg["train_actuation"]["lr"] == CONFIG["train_actuation"]["lr"]
+    if "long_capture.yaml" in overlays:  # twice the default capture, whole sequences, and nothing else changed
+        n, L = cfg["synth"]["n_train_frames"], cfg["synth"]["sequence_frames"]
+        assert n == 2 * CONFIG["synth"]["n_train_frames"] and n % L == 0
+        assert {**cfg["synth"], "n_train_frames": None} == {**CONFIG["synth"], "n_train_frames": None}
+        assert all(cfg[k] == CONFIG[k] for k in CONFIG if k != "synth")
 
 
 @pytest.mark.parametrize("stage", sorted(STAGES))

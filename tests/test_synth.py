@@ -168,6 +168,20 @@ def test_determinism(tmp_path):
     assert not np.allclose(a.capture["expressions.npz"]["face"], c.capture["expressions.npz"]["face"])
 
 
+def test_a_longer_capture_starts_with_the_shorter_ones_sequences():
+    """More training frames add sequences after the default's (workflow/configs/long_capture.yaml): the first ones
+    and the test curves are unchanged, and every sequence is a new draw."""
+    from physface.synth.generate import sample_curves
+
+    short = SynthConfig.from_dict({**TINY, "n_train_frames": 6, "sequence_frames": 3})
+    long = SynthConfig.from_dict({**TINY, "n_train_frames": 12, "sequence_frames": 3})
+    (b_s, seq_s), (b_l, seq_l) = sample_curves(short, "id0", "train"), sample_curves(long, "id0", "train")
+    assert b_l.shape == (12, short.n_expressions) and np.array_equal(seq_l, np.arange(12) // 3)
+    assert np.array_equal(b_l[:6], b_s) and np.array_equal(seq_l[:6], seq_s)
+    assert not np.allclose(b_l[6:9], b_l[9:12]) and not np.allclose(b_l[6:9], b_s[3:6])
+    assert np.array_equal(sample_curves(short, "id0", "test")[0], sample_curves(long, "id0", "test")[0])
+
+
 def test_only_synth_and_evaluation_touch_truth():
     """No stage but the generator and the evaluation may reference an identity's truth/ folder."""
     pkg = ROOT / "tools" / "physface"

@@ -1,0 +1,13 @@
+# The default synthetic reproduction with twice the training capture per identity (24 sequences of 50 frames at
+# 5 fps: 4 min of performance instead of 2), layered over config.yaml:
+#   snakemake --cores 2 --configfile workflow/configs/long_capture.yaml --set-threads \
+#       train_actuation=1 evaluate_model=1 --directory RUN_DIR -- results/all/evaluate/main/table1.csv
+# The style's nonlinearity is what the learned model adds to the rig, and it is learned from which expressions a
+# capture shows together: with 1150 training frames instead of 550 the bound of a kernel map with the exact
+# physics falls from 0.61-0.69x of the linear rig to 0.56-0.59x on validation (bench/RESULTS.md, "How much capture
+# the style needs"). The first 12 sequences are the default data's (the same curves and clean truth), the
+# validation sequence is the last of the 24; the test frames' clean truth and the pair truths are the default's
+# (their capture noise and pushed-in lips are drawn anew). What it costs is the generator's
+# solves, the lattice fits and the inversions of twice the frames (bench/RESULTS.md).
+synth:
+  n_train_frames: 1200
