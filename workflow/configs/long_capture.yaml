@@ -7,7 +7,8 @@
 # physics falls from 0.61-0.69x of the linear rig to 0.56-0.59x on validation (bench/RESULTS.md, "How much capture
 # the style needs"). The first 12 sequences are the default data's (the same curves and clean truth), the
 # validation sequence is the last of the 24; the test frames' clean truth and the pair truths are the default's
-# (their capture noise and pushed-in lips are drawn anew). What it costs is the generator's
-# solves, the lattice fits and the inversions of twice the frames (bench/RESULTS.md).
+# (their capture noise and pushed-in lips are drawn anew). Measured from nothing on a 2-core
+# AMD EPYC VM: CSWL 0.671x of the rig's test error against 0.719x with the default capture, in 84.7 min wall (the
+# generator's solves, the lattice fits and the inversions of twice the frames; CSWL's training 15.6 min, 9.8 GB).
 synth:
   n_train_frames: 1200
