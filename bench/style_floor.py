@@ -80,6 +80,23 @@ def solve_face(phys, ch: np.ndarray) -> np.ndarray:
     return phys.solve(np.maximum(ch[:, :16], 0), jaw)[0]
 
 
+def validation_frames(held: np.ndarray) -> np.ndarray:
+    """The 10 evenly strided frames of a held-out sequence (mask (T,)), as the training validates."""
+    idx = np.flatnonzero(held)
+    return idx[np.unique(np.linspace(0, len(idx) - 1, 10).round().astype(int))]
+
+
+def face_error(phys, capture: np.ndarray, clean: np.ndarray):
+    """A function of scaled channels (T,18): the mean distance (mm) of their solved face to the capture and to the
+    clean truth of the same frames."""
+
+    def err(ch):
+        f = solve_face(phys, ch)
+        return np.linalg.norm(f - capture, axis=-1).mean(), np.linalg.norm(f - clean, axis=-1).mean()
+
+    return err
+
+
 def kernel_map(run: str, name: str):
     """An identity's kernel ridge from its projected training blendweights to its true channels (width and ridge
     weight chosen on the sequence before the last, then refitted on all but the last sequence)."""
@@ -153,15 +170,10 @@ def identity_floor(run: str, cfg: SynthConfig, name: str) -> None:
         channel[f"mlp{h}(projected b)"] = mse(mlp, bp)
     print(f"{name}: held-out channel error " + ", ".join(f"{k} {v:.5f}" for k, v in channel.items()), flush=True)
 
-    idx = np.flatnonzero(last)
-    sel = idx[np.unique(np.linspace(0, len(idx) - 1, 10).round().astype(int))]
+    sel = validation_frames(last)
     phys = identity_physics(cfg, name)
     style = ph.StyleParams.from_arrays(np.load(f"{r}/truth/style.npz"))
-
-    def err(ch):
-        f = solve_face(phys, ch)
-        clean = t["face_clean"][sel]
-        return np.linalg.norm(f - face[sel], axis=-1).mean(), np.linalg.norm(f - clean, axis=-1).mean()
+    err = face_error(phys, face[sel], t["face_clean"][sel])
 
     runs = {"true channels": y[sel], "ridge(projected b)": ridge_p.predict(bp[sel]),
             "kernel(projected b)": krr.predict(bp[sel]), "style(projected b)": styled(style, bp[sel])}  # fmt: skip
@@ -179,14 +191,9 @@ def frames_floor(run: str, cfg: SynthConfig, name: str, held: int, counts: list[
     if max(counts) > len(others):
         raise SystemExit(f"{r}/truth/train.npz: {len(others) + 1} sequences, {max(counts)} asked for beside {held}")
     last = seq == held
-    idx = np.flatnonzero(last)
-    sel = idx[np.unique(np.linspace(0, len(idx) - 1, 10).round().astype(int))]
-    phys = identity_physics(cfg, name)
+    sel = validation_frames(last)
     rig = float(w["train_residual_mm"][sel].mean())
-
-    def err(ch):
-        f = solve_face(phys, ch)
-        return np.linalg.norm(f - face[sel], axis=-1).mean(), np.linalg.norm(f - t["face_clean"][sel], axis=-1).mean()
+    err = face_error(identity_physics(cfg, name), face[sel], t["face_clean"][sel])
 
     cap, clean = err(y[sel])
     print(
