@@ -1,12 +1,18 @@
 """How many training frames a learned mixing needs: the synthetic styles in their own channel space, no physics.
 
     python bench/style_learnability.py [id1 id3 ...]
+    python bench/style_learnability.py --kernel [id1 id3 ...]
 
 Per identity: the generator's style map b -> channels (16 muscle activations, jaw angle / 0.3, protrusion / 3)
 is exact; the K static expressions' channels are the basis (their span holds every frame). An MLP learns the
 residual of ``c = b`` from n training frames sampled at a frame rate, and is scored on 1000 frames of new
 sequences (the test curves): squared channel error per frame relative to ``c = b``. The synthetic settings are
 config.yaml's synth section, with n_train_frames and fps varied.
+
+``--kernel``: the RBF kernel ridge map of the blendweights to the channels instead (the map the model's
+kernel_mixing fits; its width and ridge weight chosen on the last training sequence, then refitted on all),
+scored the same way, for the frame counts and rates of ``KERNEL_RUNS``: at a fixed number of frames, how much a
+lower frame rate (the same expression statistics per frame, less correlation between neighbours) buys.
 """
 
 from __future__ import annotations
@@ -22,6 +28,7 @@ from physface.synth.generate import SynthConfig, sample_curves, sample_style
 
 ROOT = Path(__file__).resolve().parents[1]
 RUNS = [(250, 30.0), (250, 10.0), (250, 5.0), (500, 5.0), (1000, 5.0), (1000, 30.0), (4000, 30.0)]
+KERNEL_RUNS = [(600, 5.0), (600, 2.5), (600, 1.25), (1200, 5.0), (1200, 2.5)]
 
 
 def channels(style, b: np.ndarray) -> np.ndarray:
@@ -44,8 +51,25 @@ def fit_mlp(X: np.ndarray, Y: np.ndarray, steps: int = 3000, width: int = 64, se
     return lambda Z: net(torch.tensor(Z, dtype=torch.float32)).detach().numpy()
 
 
+def fit_kernel(X: np.ndarray, Y: np.ndarray, seq: np.ndarray):
+    """An RBF kernel ridge of Y on X: width and ridge weight chosen on the last sequence, then refitted on all."""
+    from sklearn.kernel_ridge import KernelRidge
+
+    last = seq == seq[-1]
+
+    def model(g, a):
+        return KernelRidge(kernel="rbf", gamma=g / X.shape[1], alpha=a)
+
+    grid = [(g, a) for g in (0.25, 0.5, 1.0, 2.0, 4.0) for a in (1e-3, 1e-2, 1e-1)]
+    best = min(grid, key=lambda ga: float(((model(*ga).fit(X[~last], Y[~last]).predict(X[last]) - Y[last]) ** 2)
+                                          .mean()))  # fmt: skip
+    return model(*best).fit(X, Y).predict
+
+
 def main(names: list[str]) -> None:
     torch.set_num_threads(1)
+    kernel = bool(names) and names[0] == "--kernel"
+    names = (names[1:] if kernel else names) or ["id1", "id3"]
     base = SynthConfig.from_dict(yaml.safe_load((ROOT / "config.yaml").read_text())["synth"])
     K = base.n_expressions
     for name in names:
@@ -55,12 +79,15 @@ def main(names: list[str]) -> None:
         av = channels(style, bv)
         e_lin = ((bv @ C - av) ** 2).sum(1).mean()
         print(f"{name}: c = b {e_lin:.4f} (squared channel error per frame)")
-        for n, fps in RUNS:
-            bt, _ = sample_curves(dataclasses.replace(base, n_train_frames=n, fps=fps), name, "train")
-            f = fit_mlp(bt, channels(style, bt) - bt @ C)
-            e = ((bv @ C + f(bv) - av) ** 2).sum(1).mean()
+        for n, fps in KERNEL_RUNS if kernel else RUNS:
+            bt, seq = sample_curves(dataclasses.replace(base, n_train_frames=n, fps=fps), name, "train")
+            if kernel:
+                e = ((fit_kernel(bt, channels(style, bt), seq)(bv) - av) ** 2).sum(1).mean()
+            else:
+                f = fit_mlp(bt, channels(style, bt) - bt @ C)
+                e = ((bv @ C + f(bv) - av) ** 2).sum(1).mean()
             print(f"  {n} frames at {fps:g} fps: {e:.4f} ({e / e_lin:.2f} of c = b)", flush=True)
 
 
 if __name__ == "__main__":
-    main(sys.argv[1:] or ["id1", "id3"])
+    main(sys.argv[1:])
