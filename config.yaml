@@ -190,5 +190,6 @@ infer:
   contact:                        # IPC settings (ContactConfig)
     dhat_mm: 0.2
     friction: 0.0
+    max_iter: 400                 # Newton iterations per frame at most (100 left one friction frame of id0 at 2.5 fps unconverged; 400 converges it)
   paralysis_strength: 1.0         # actuation blend to identity inside a paralysis region
   allow_unconverged: false        # keep IPC frames that miss the contact tolerance (recorded) instead of stopping
