@@ -107,11 +107,11 @@ def kernel_map(run: str, name: str):
     return fit_kernel(w["train_weights"], channels(t), ~last, seq == seq[~last][-1])
 
 
-def fit_kernel(bp: np.ndarray, y: np.ndarray, train: np.ndarray, select: np.ndarray):
-    """A kernel ridge from projected weights to channels: width and ridge weight chosen on the frames ``select``
-    (fitted on ``train`` without them), then refitted on all of ``train``."""
+def fit_kernel(bp: np.ndarray, y: np.ndarray, train: np.ndarray, select: np.ndarray, gammas=(0.5, 1, 2, 4)):
+    """A kernel ridge from projected weights to channels: width (``gammas`` per 20 squared weight units) and ridge
+    weight chosen on the frames ``select`` (fitted on ``train`` without them), then refitted on all of ``train``."""
     fit = train & ~select
-    best = min(((g, a) for g in (0.5, 1, 2, 4) for a in (1e-3, 1e-2, 1e-1)),
+    best = min(((g, a) for g in gammas for a in (1e-3, 1e-2, 1e-1)),
                key=lambda ga: float(((KernelRidge(kernel="rbf", gamma=ga[0] / 20, alpha=ga[1]).fit(bp[fit], y[fit])
                                       .predict(bp[select]) - y[select]) ** 2).mean()))  # fmt: skip
     return KernelRidge(kernel="rbf", gamma=best[0] / 20, alpha=best[1]).fit(bp[train], y[train])

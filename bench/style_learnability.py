@@ -25,6 +25,7 @@ import numpy as np
 import torch
 import yaml
 from physface.synth.generate import SynthConfig, sample_curves, sample_style
+from style_floor import fit_kernel
 
 ROOT = Path(__file__).resolve().parents[1]
 RUNS = [(250, 30.0), (250, 10.0), (250, 5.0), (500, 5.0), (1000, 5.0), (1000, 30.0), (4000, 30.0)]
@@ -51,21 +52,6 @@ def fit_mlp(X: np.ndarray, Y: np.ndarray, steps: int = 3000, width: int = 64, se
     return lambda Z: net(torch.tensor(Z, dtype=torch.float32)).detach().numpy()
 
 
-def fit_kernel(X: np.ndarray, Y: np.ndarray, seq: np.ndarray):
-    """An RBF kernel ridge of Y on X: width and ridge weight chosen on the last sequence, then refitted on all."""
-    from sklearn.kernel_ridge import KernelRidge
-
-    last = seq == seq[-1]
-
-    def model(g, a):
-        return KernelRidge(kernel="rbf", gamma=g / X.shape[1], alpha=a)
-
-    grid = [(g, a) for g in (0.25, 0.5, 1.0, 2.0, 4.0) for a in (1e-3, 1e-2, 1e-1)]
-    best = min(grid, key=lambda ga: float(((model(*ga).fit(X[~last], Y[~last]).predict(X[last]) - Y[last]) ** 2)
-                                          .mean()))  # fmt: skip
-    return model(*best).fit(X, Y).predict
-
-
 def main(names: list[str]) -> None:
     torch.set_num_threads(1)
     kernel = bool(names) and names[0] == "--kernel"
@@ -82,7 +68,9 @@ def main(names: list[str]) -> None:
         for n, fps in KERNEL_RUNS if kernel else RUNS:
             bt, seq = sample_curves(dataclasses.replace(base, n_train_frames=n, fps=fps), name, "train")
             if kernel:
-                e = ((fit_kernel(bt, channels(style, bt), seq)(bv) - av) ** 2).sum(1).mean()
+                last = seq == seq[-1]
+                m = fit_kernel(bt, channels(style, bt), np.ones(len(bt), bool), last, gammas=(0.25, 0.5, 1, 2, 4))
+                e = ((m.predict(bv) - av) ** 2).sum(1).mean()
             else:
                 f = fit_mlp(bt, channels(style, bt) - bt @ C)
                 e = ((bv @ C + f(bv) - av) ** 2).sum(1).mean()
