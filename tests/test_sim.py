@@ -394,3 +394,43 @@ def test_backends_agree(backend, device):
     sim = ShapeTargetingSim(m, SimConfig(rtol=1e-11, backend=backend), fixed_nodes=fixed, device=device)
     x, _, _ = sim.forward(A.to(device))
     assert (x.cpu() - x_ref).abs().max() < 1e-8
+
+
+@pytest.mark.parametrize("warm", ["near", "random"])
+def test_compiled_local_step_matches_the_torch_operations(warm):
+    """The compiled loop (numba) gives the torch operations' F, R, energy, right-hand side and gradient to
+    round-off, from a warm start near the answer (every point on the warm iteration) and from random rotations
+    (many points flagged unsafe and redone on the cold path), with moved bones."""
+    pytest.importorskip("numba")
+    m, _ = bar((4, 3, 2))
+    gen = torch.Generator().manual_seed(31)
+    W = bone_attachment(m, 12, gen)
+    sim = ShapeTargetingSim(m, SimConfig(rtol=1e-10), attachment=W)
+    T = 3
+    A = actuation(T, m.n_hexes, gen, 0.3)
+    p = sim.bone_rest.expand(T, -1, -1) + 0.2 * torch.randn(T, 12, 3, generator=gen)
+    x = sim.rest.expand(T, -1, -1) + 0.3 * torch.randn(T, m.n_nodes, 3, generator=gen)
+    Ac, p = sim._prepare(A, p)
+    n = T * m.n_hexes * 8
+    if warm == "near":
+        M = pol.matmul(sim.deformation_gradient(x), Ac)
+        R_true = pol.polar_rotation(M, tol=1e-15)[0].reshape(3, 3, n)
+        R0 = pol.matmul(R_true, pol.cayley(0.05 * torch.randn(3, n, generator=gen)))
+    else:
+        R0 = random_rotations(n, gen)
+    R0 = R0.reshape(3, 3, T, m.n_hexes, 8)
+    sim.use_kernel = False
+    ref = sim.local_step(x, Ac, p, R0=R0)
+    sim.use_kernel = True
+    assert sim._kernel_applies(x, Ac, R0)
+    out = sim.local_step(x, Ac, p, R0=R0)
+    for name, a, b in zip(("F", "R", "E", "b", "grad"), ref, out):
+        assert a.shape == b.shape, name
+        assert (a - b).abs().max() <= 1e-11 * max(1.0, float(a.abs().max())), name
+    # the forward from the same warm start takes the same iterations to the same equilibrium
+    x_ref, info_ref, _ = ShapeTargetingSim(m, SimConfig(rtol=1e-10), attachment=W).forward(A, p)
+    sim_ref = ShapeTargetingSim(m, SimConfig(rtol=1e-10), attachment=W)
+    sim_ref.use_kernel = False
+    x_t, info_t, _ = sim_ref.forward(A, p)
+    assert (x_ref - x_t).abs().max() < 1e-9
+    assert (info_ref.iterations == info_t.iterations).all()

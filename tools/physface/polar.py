@@ -24,7 +24,7 @@ def matmul(A: torch.Tensor, B: torch.Tensor, out: torch.Tensor | None = None) ->
     Written as 27 fused multiply-adds on contiguous component arrays: each operand row fits in cache, which
     is several times faster here than a broadcast product or a batched matmul of tiny matrices.
     """
-    shape = torch.broadcast_shapes(A.shape, B.shape)
+    shape = A.shape if A.shape == B.shape else torch.broadcast_shapes(A.shape, B.shape)
     out = torch.empty(shape, dtype=A.dtype, device=A.device) if out is None else out
     for i in range(3):
         for j in range(3):
@@ -171,16 +171,16 @@ def polar_rotation(
     return R.reshape(shape), it
 
 
-def _rotation_step(Y: torch.Tensor):
-    """Newton step w (3,n) for the rotation of Y = R^T M, and whether ``B = tr(S) I - S`` is positive definite (n,)
-    (Sylvester's minors), the safety check: at a stationary point where S has two negative eigenvalues (R a half
-    turn away from the polar rotation) B is not, so an item that stays definite converges to the polar rotation."""
-    s00, s11, s22 = Y[0, 0], Y[1, 1], Y[2, 2]
-    s12 = 0.5 * (Y[1, 2] + Y[2, 1])
-    s02 = 0.5 * (Y[0, 2] + Y[2, 0])
-    s01 = 0.5 * (Y[0, 1] + Y[1, 0])
-    tr = s00 + s11 + s22
-    b00, b11, b22 = tr - s00, tr - s11, tr - s22  # B = tr(S) I - S, off-diagonals -s_ij
+def rotation_step_terms(y00, y01, y02, y10, y11, y12, y20, y21, y22):
+    """The Newton step for the rotation of ``Y = R^T M`` from Y's 9 entries: ``(n0, n1, n2, dB, definite)`` with
+    ``w = n / dB``, ``n = cof(B) vee(Y - Y^T)``, ``B = tr(S) I - S``, ``S = sym(Y)``, and whether B is positive
+    definite (Sylvester's minors). Plain arithmetic, elementwise on torch tensors, and on floats where
+    physface._local_kernel compiles it."""
+    s12 = 0.5 * (y12 + y21)
+    s02 = 0.5 * (y02 + y20)
+    s01 = 0.5 * (y01 + y10)
+    tr = y00 + y11 + y22
+    b00, b11, b22 = tr - y00, tr - y11, tr - y22  # B = tr(S) I - S, off-diagonals -s_ij
     c00 = b11 * b22 - s12 * s12
     c11 = b00 * b22 - s02 * s02
     c22 = b00 * b11 - s01 * s01
@@ -188,25 +188,37 @@ def _rotation_step(Y: torch.Tensor):
     c02 = s01 * s12 + s02 * b11
     c12 = b00 * s12 + s01 * s02
     dB = b00 * c00 - s01 * c01 - s02 * c02
-    v0, v1, v2 = Y[2, 1] - Y[1, 2], Y[0, 2] - Y[2, 0], Y[1, 0] - Y[0, 1]
+    v0, v1, v2 = y21 - y12, y02 - y20, y10 - y01
     definite = (b00 > 0) & (c22 > 0) & (dB > 0)
+    return (c00 * v0 + c01 * v1 + c02 * v2, c01 * v0 + c11 * v1 + c12 * v2, c02 * v0 + c12 * v1 + c22 * v2,
+            dB, definite)  # fmt: skip
+
+
+def _rotation_step(Y: torch.Tensor):
+    """Newton step w (3,n) for the rotation of Y = R^T M, and whether ``B = tr(S) I - S`` is positive definite (n,)
+    (Sylvester's minors), the safety check: at a stationary point where S has two negative eigenvalues (R a half
+    turn away from the polar rotation) B is not, so an item that stays definite converges to the polar rotation."""
+    n0, n1, n2, dB, definite = rotation_step_terms(*(Y[r, k] for r in range(3) for k in range(3)))
     inv = 1.0 / torch.where(dB > 0, dB, 1.0)
-    w = torch.stack([c00 * v0 + c01 * v1 + c02 * v2, c01 * v0 + c11 * v1 + c12 * v2,
-                     c02 * v0 + c12 * v1 + c22 * v2]) * inv  # fmt: skip
-    return w, definite
+    return torch.stack([n0, n1, n2]) * inv, definite
+
+
+def cayley_entries(w0, w1, w2):
+    """The 9 entries (row-major) of the rotation of the unit quaternion (1, w/2)/|.|, the Cayley transform of
+    [w]_x; plain arithmetic, as :func:`rotation_step_terms`."""
+    x, y, z = 0.5 * w0, 0.5 * w1, 0.5 * w2
+    s = 2.0 / (1.0 + x * x + y * y + z * z)
+    xx, yy, zz = s * x * x, s * y * y, s * z * z
+    xy, xz, yz = s * x * y, s * x * z, s * y * z
+    wx, wy, wz = s * x, s * y, s * z
+    return (1 - yy - zz, xy - wz, xz + wy,
+            xy + wz, 1 - xx - zz, yz - wx,
+            xz - wy, yz + wx, 1 - xx - yy)  # fmt: skip
 
 
 def cayley(w: torch.Tensor) -> torch.Tensor:
     """Rotation of the unit quaternion (1, w/2)/|.| (the Cayley transform of [w]_x): (3,n) -> (3,3,n)."""
-    x, y, z = 0.5 * w[0], 0.5 * w[1], 0.5 * w[2]
-    n2 = 1.0 + x * x + y * y + z * z
-    s = 2.0 / n2
-    xx, yy, zz = s * x * x, s * y * y, s * z * z
-    xy, xz, yz = s * x * y, s * x * z, s * y * z
-    wx, wy, wz = s * x, s * y, s * z
-    return torch.stack([1 - yy - zz, xy - wz, xz + wy,
-                        xy + wz, 1 - xx - zz, yz - wx,
-                        xz - wy, yz + wx, 1 - xx - yy]).reshape(3, 3, -1)  # fmt: skip
+    return torch.stack(cayley_entries(w[0], w[1], w[2])).reshape(3, 3, -1)
 
 
 def _newton_polar(

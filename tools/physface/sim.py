@@ -40,6 +40,7 @@ from .lattice import HexMesh, gauss_gradients
 from .linsolve import Factor, minres_solve, solve_symmetric
 
 log = logging.getLogger("physface.sim")
+_kernel = None  # physface._local_kernel once imported, False where numba is not importable
 
 
 class ConvergenceError(RuntimeError):
@@ -274,12 +275,15 @@ class ShapeTargetingSim:
         ``b`` is the global right-hand side ``G^T mu w P + kappa W^T p`` restricted to free nodes (with the
         fixed nodes' coupling moved over) and ``grad = K x - b`` the energy gradient on free nodes.
         """
-        F = self.deformation_gradient(x)
-        M = pol.matmul(F, A)
-        R, _ = pol.polar_rotation(M, R0, tol=self.polar_tol)
-        P = pol.matmul(R, A)
-        E = 0.5 * self.mu * self.w * ((F - P) ** 2).sum(dim=(0, 1, 3, 4))
-        b = self.divergence(P)
+        if R0 is not None and self._kernel_applies(x, A, R0):
+            F, R, E, b = self._compiled_projection(x, A, R0)
+        else:
+            F = self.deformation_gradient(x)
+            M = pol.matmul(F, A)
+            R, _ = pol.polar_rotation(M, R0, tol=self.polar_tol)
+            P = pol.matmul(R, A)
+            E = 0.5 * self.mu * self.w * ((F - P) ** 2).sum(dim=(0, 1, 3, 4))
+            b = self.divergence(P)
         if p is not None:
             Wx = self.embed(self.W, x)
             E = E + 0.5 * self.kappa * ((Wx - p) ** 2).sum(dim=(1, 2))
@@ -287,6 +291,51 @@ class ShapeTargetingSim:
         bf = b[:, self.free] - self.fixed_coupling
         grad = self._K_apply(x[:, self.free]) - bf
         return F, R, E, bf, grad
+
+    #: the warm-started projections of the forward take the compiled loop (physface._local_kernel) where it
+    #: applies: float64 on the CPU, no autograd. False: always the torch operations (the reference).
+    use_kernel: bool = True
+
+    def _kernel_applies(self, x: torch.Tensor, A: torch.Tensor, R0: torch.Tensor) -> bool:
+        global _kernel
+        if not self.use_kernel or self.device.type != "cpu" or self.dtype != torch.float64:
+            return False
+        if torch.is_grad_enabled() and (x.requires_grad or A.requires_grad):
+            return False
+        if _kernel is None:
+            try:
+                from . import _local_kernel as _kernel
+            except ImportError as err:  # numba missing or broken: the torch operations do the same, slower
+                log.warning("numba is not importable (%s): the local step runs on torch operations", err)
+                _kernel = False
+        return _kernel is not False
+
+    def _compiled_projection(self, x: torch.Tensor, A: torch.Tensor, R0: torch.Tensor):
+        """:meth:`local_step`'s F, R, E per frame and ``G^T mu w P`` (T,N,3) from the compiled loop; the points it
+        flags (warm iteration not safe) are redone on the cold path as in :func:`physface.polar.polar_rotation`."""
+        T, H = x.shape[0], self.H
+        shape = (3, 3, T, H, 8)
+        F, R, P = (torch.empty(shape, dtype=self.dtype) for _ in range(3))
+        e = torch.empty(T * H * 8, dtype=self.dtype)
+        unsafe = torch.empty(T * H * 8, dtype=torch.bool)
+        force = torch.empty((H, 8, 3, T), dtype=self.dtype)
+        flat = (3, 3, -1)
+        _kernel.local_step(
+            x.contiguous().numpy(), self.hexes.numpy(), self.D.numpy(), A.contiguous().reshape(flat).numpy(),
+            R0.contiguous().reshape(flat).numpy(), self.polar_tol**0.5, 30, F.reshape(flat).numpy(),
+            R.reshape(flat).numpy(), P.reshape(flat).numpy(), e.numpy(), unsafe.numpy(), force.numpy(),
+        )  # fmt: skip
+        if bool(unsafe.any()):
+            idx = unsafe.nonzero().squeeze(1)
+            Ff, Rf, Pf, Af = (t.reshape(flat) for t in (F, R, P, A))
+            Rf[:, :, idx] = pol.polar_rotation(pol.matmul(Ff[:, :, idx], Af[:, :, idx]), None, tol=self.polar_tol)[0]
+            Pf[:, :, idx] = pol.matmul(Rf[:, :, idx], Af[:, :, idx])
+            e[idx] = ((Ff[:, :, idx] - Pf[:, :, idx]) ** 2).sum(dim=(0, 1))
+            b = self.divergence(P)
+        else:
+            b = (self.scatter @ force.reshape(H * 8, 3 * T)).reshape(self.N, 3, T).permute(2, 0, 1) * (self.mu * self.w)
+        E = 0.5 * self.mu * self.w * e.reshape(T, -1).sum(1)
+        return F, R, E, b
 
     # ---------------------------------------------------------------- input checks
     def _prepare(self, A: torch.Tensor, p: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor | None]:
