@@ -423,6 +423,8 @@ def test_compiled_local_step_matches_the_torch_operations(warm):
     ref = sim.local_step(x, Ac, p, R0=R0)
     sim.use_kernel = True
     assert sim._kernel_applies(x, Ac, R0)
+    with torch.no_grad():  # a tensor that records gradients takes the torch path, also where none are recorded
+        assert not sim._kernel_applies(x.clone().requires_grad_(), Ac, R0)
     out = sim.local_step(x, Ac, p, R0=R0)
     for name, a, b in zip(("F", "R", "E", "b", "grad"), ref, out):
         assert a.shape == b.shape, name

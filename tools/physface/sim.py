@@ -300,7 +300,7 @@ class ShapeTargetingSim:
         global _kernel
         if not self.use_kernel or self.device.type != "cpu" or self.dtype != torch.float64:
             return False
-        if torch.is_grad_enabled() and (x.requires_grad or A.requires_grad):
+        if x.requires_grad or A.requires_grad or R0.requires_grad:  # (numpy views of them are refused, too)
             return False
         if _kernel is None:
             try:
