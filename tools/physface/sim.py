@@ -240,8 +240,12 @@ class ShapeTargetingSim:
         """
         T = P.shape[2]
         f = P.permute(2, 3, 0, 1, 4).reshape(T * self.H * 3, 24) @ self.D_table  # (t,h,c | k)
-        f = f.reshape(T, self.H, 3, 8).permute(1, 3, 2, 0).reshape(self.H * 8, 3 * T)
-        b = self.scatter @ f
+        return self._gather_corners(f.reshape(T, self.H, 3, 8).permute(1, 3, 2, 0))
+
+    def _gather_corners(self, f: torch.Tensor) -> torch.Tensor:
+        """Per-corner forces (H,8,3,T) summed onto the nodes and weighted by mu w -> (T,N,3)."""
+        T = f.shape[3]
+        b = self.scatter @ f.reshape(self.H * 8, 3 * T)
         return b.reshape(self.N, 3, T).permute(2, 0, 1) * (self.mu * self.w)
 
     def embed(self, W: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
@@ -293,7 +297,8 @@ class ShapeTargetingSim:
         return F, R, E, bf, grad
 
     #: the warm-started projections of the forward take the compiled loop (physface._local_kernel) where it
-    #: applies: float64 on the CPU, no autograd. False: always the torch operations (the reference).
+    #: applies: float64 on the CPU, no input that records gradients. False: always the torch operations (the
+    #: reference).
     use_kernel: bool = True
 
     def _kernel_applies(self, x: torch.Tensor, A: torch.Tensor, R0: torch.Tensor) -> bool:
@@ -333,7 +338,7 @@ class ShapeTargetingSim:
             e[idx] = ((Ff[:, :, idx] - Pf[:, :, idx]) ** 2).sum(dim=(0, 1))
             b = self.divergence(P)
         else:
-            b = (self.scatter @ force.reshape(H * 8, 3 * T)).reshape(self.N, 3, T).permute(2, 0, 1) * (self.mu * self.w)
+            b = self._gather_corners(force)
         E = 0.5 * self.mu * self.w * e.reshape(T, -1).sum(1)
         return F, R, E, b
 
