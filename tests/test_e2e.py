@@ -78,14 +78,17 @@ def test_table1_has_every_variant_and_the_rig(run):
     from physface.evaluate import disentanglement
 
     scores = json.loads((run / "results/all/evaluate/table1/disentanglement.json").read_text())
-    ev = np.load(run / "results/all/evaluate/models/CSWL/evaluation.npz")
+    # the codes, their scores and T-SNE: evaluate_codes' job, beside the test frames' (evaluate_model --no-codes)
+    assert "codes" not in np.load(run / "results/all/evaluate/models/CSWL/evaluation.npz")
+    ev = np.load(run / "results/all/evaluate/models/CSWL/codes.npz")
     assert ev["codes"].shape[0] == len(ev["labels"])
     assert sorted(np.unique(ev["labels"]).tolist()) == [0, 1, 2]  # every training style's codes
     again = disentanglement(ev["codes"], ev["labels"])
     assert scores["CSWL"]["knn_accuracy"] == pytest.approx(again["knn_accuracy"])
     assert scores["CSWL"]["silhouette"] == pytest.approx(again["silhouette"])
     assert ev["embedding"].shape == (len(ev["labels"]), 2)  # the T-SNE panel, made by the model's evaluation
-    assert "embedding" not in np.load(run / "results/all/evaluate/models/CSWL-seed1/evaluation.npz")
+    assert "embedding" not in np.load(run / "results/all/evaluate/models/CSWL-seed1/codes.npz")
+    assert not (run / "results/all/evaluate/models/single-id0/codes.npz").exists()  # one identity: no styles
     assert (run / "results/all/evaluate/main/tsne.png").stat().st_size > 1000
 
 
@@ -284,7 +287,8 @@ def _run_example(command: str, cwd: Path, replacements: dict[str, str], outputs:
 
 # the examples that run on the tiny DAG's files as they are (in a copy of its results), with what makes them quick
 EXAMPLES = {
-    "fit-lattice": {}, "project-blendshapes": {}, "evaluate-model": {}, "evaluate": {}, "evaluate-report": {},
+    "fit-lattice": {}, "project-blendshapes": {}, "evaluate-model": {}, "evaluate-codes": {}, "evaluate": {},
+    "evaluate-report": {},
     "render-video": {}, "infer-summary": {}, "infer": {"--out-dir": "--frames 3 --out-dir"},
     "train-actuation": {"for i in id0 id1 id2": "for i in id0",
                         '"fit_steps": 1000': '"fit_steps": 2, "steps": 1, "fit_frames": 2, "fit_points": 256, '
@@ -302,6 +306,7 @@ OUTPUTS = {
     "fit-lattice": ["results/id0/fit_lattice/lattice_fit.npz", "results/id0/fit_lattice/report.json"],
     "project-blendshapes": ["results/id0/project_blendshapes/weights.npz"],
     "evaluate-model": [f"results/all/evaluate/models/CSWL/evaluation.{x}" for x in ("npz", "json")],
+    "evaluate-codes": [f"results/all/evaluate/models/CSWL/codes.{x}" for x in ("npz", "json")],
     "evaluate": [f"results/all/evaluate/main/{f}" for f in EVALUATE],
     "evaluate-report": [f"results/all/evaluate/main/{f}" for f in EVALUATE],
     "render-video": [f"results/id0/infer/reconstruct/video.mp4{x}" for x in ("", ".json")],

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 import torch
 from physface.evaluate import disentanglement, load_model, modulation_codes, reconstruct, tsne, vertex_errors
+from physface.io import InputError
 from physface.train import Inference, Trainer
 from test_train import _config, _identity
 
@@ -29,7 +30,7 @@ def test_saved_model_reconstructs_like_the_trainer(tmp_path):
     assert np.array_equal(reconstruct(ev, 1, ids[1].weights, batch=2), faces)
     err = vertex_errors(faces, ids[1].frames_face)
     assert err.shape == (5,) and np.isfinite(err).all()
-    codes, labels = modulation_codes(ev, np.concatenate([d.weights for d in ids]))
+    codes, labels = modulation_codes(ev.model, np.concatenate([d.weights for d in ids]))
     assert codes.shape[0] == 2 * 10 and set(labels) == {0, 1}
 
 
@@ -202,6 +203,37 @@ def test_per_model_evaluations_gather_into_the_same_table(tmp_path, monkeypatch)
     assert gathered["table"][0][0] == "Linear Blendshape Rig"
     assert abs(gathered["table"][1][1] - direct["table"][1][1]) < 1e-5
     assert (tmp_path / "gathered/table1.csv").read_text().splitlines()[0] == "method,vertex_error_mm,seed_std_mm,seeds"
+    monkeypatch.undo()
+    # the workflow's split: the test frames without the codes, and the codes from the model's files alone
+    # (evaluate_codes: no lattice or simulator), into the same folder; the report reads the two as one
+    from physface.evaluate import evaluate_codes, save_model_codes
+
+    bare = evaluate_model("M", tmp_path / "m.pt", tmp_path / "m.json", identities, codes=False)
+    assert bare["codes"] is None and bare["embedding"] is None and bare["disentanglement"] is None
+    assert np.array_equal(bare["frame_errors"], res["frame_errors"]) and bare["cross"] == res["cross"]
+    save_model_evaluation(bare, tmp_path / "split")
+    assert load_model_evaluation(tmp_path / "split")["codes"] is None
+    alone = evaluate_codes("M", tmp_path / "m.pt", tmp_path / "m.json",
+                           {n: w["train_weights"] for n, (_, _, w) in identities.items()})  # fmt: skip
+    assert np.array_equal(alone["codes"], res["codes"]) and np.array_equal(alone["labels"], res["labels"])
+    assert np.array_equal(alone["embedding"], res["embedding"]) and alone["disentanglement"] == back["disentanglement"]
+    save_model_codes(alone, tmp_path / "split")
+    merged = load_model_evaluation(tmp_path / "split")
+    assert np.array_equal(merged["codes"], back["codes"]) and np.array_equal(merged["embedding"], back["embedding"])
+    assert merged["disentanglement"] == back["disentanglement"] and merged["cross"] == back["cross"]
+    split = write_report([merged], {n: w["test_residual_mm"] for n, (_, _, w) in identities.items()},
+                         tmp_path / "split_report")  # fmt: skip
+    assert split["disentanglement"] == gathered["disentanglement"] and split["table"] == gathered["table"]
+    # bad input names the file: another model's codes in the folder, a single-identity model, missing weights
+    other = {**alone, "name": "N"}
+    save_model_codes(other, tmp_path / "split")
+    with pytest.raises(InputError, match="codes.json.*model N"):
+        load_model_evaluation(tmp_path / "split")
+    with pytest.raises(InputError, match="m.json.*whose blendweights were not given"):
+        evaluate_codes("M", tmp_path / "m.pt", tmp_path / "m.json", {"a": identities["a"][2]["train_weights"]})
+    with pytest.raises(InputError, match="w_a.npz: identity a: train_weights has shape .3, 5., the model takes 2"):
+        evaluate_codes("M", tmp_path / "m.pt", tmp_path / "m.json", {n: np.zeros((3, 5)) for n in identities},
+                       sources={"a": "w_a.npz", "b": "w_b.npz"})  # fmt: skip
 
 
 def test_the_seeds_of_a_model_make_one_row_with_their_spread(tmp_path):

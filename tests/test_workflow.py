@@ -15,7 +15,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 SNAKEMAKE = shutil.which("snakemake", path=os.path.dirname(sys.executable)) or shutil.which("snakemake")
-LEARNED = {"pretrain_mapping", "train_actuation", "finetune_contact", "evaluate_model", "infer"}
+LEARNED = {"pretrain_mapping", "train_actuation", "finetune_contact", "evaluate_model", "evaluate_codes", "infer"}
 
 
 def _rules():
@@ -38,7 +38,8 @@ def test_every_rule_declares_threads_memory_and_runtime():
         assert "gpu=GPUS" in rules[name] and "--device {params.device}" in rules[name], name
 
 
-TORCH_STAGES = ("synth", "pretrain-mapping", "fit-lattice", "train-actuation", "evaluate-model", "infer")
+TORCH_STAGES = ("synth", "pretrain-mapping", "fit-lattice", "train-actuation", "evaluate-model", "evaluate-codes",
+                "infer")  # fmt: skip
 
 
 def test_every_torch_stage_runs_with_the_threads_its_rule_declares():

@@ -70,16 +70,70 @@ def vertex_errors(pred: np.ndarray, target: np.ndarray) -> np.ndarray:
 
 
 @torch.no_grad()
-def modulation_codes(trainer: Trainer, weights: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """m for every blendweight vector (n,K) paired with every style code: (n*S, M) codes and (n*S,) style labels."""
-    model = trainer.model
-    b = torch.as_tensor(weights, dtype=torch.float32, device=trainer.device)
+def modulation_codes(model, weights: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """m for every blendweight vector (n,K) paired with every style code of ``model`` (a ConstraintGenerator):
+    (n*S, M) codes and (n*S,) style labels."""
+    b = torch.as_tensor(weights, dtype=torch.float32, device=model.style_codes.device)
     codes, labels = [], []
-    for s in range(model.style_codes.shape[0]):
-        z = model.code(b, model.style_codes[s].expand(len(b), -1))
-        codes.append(model.modulation_code(z).cpu().numpy())
-        labels.append(np.full(len(b), s))
+    with torch.no_grad():
+        for s in range(model.style_codes.shape[0]):
+            z = model.code(b, model.style_codes[s].expand(len(b), -1))
+            codes.append(model.modulation_code(z).cpu().numpy())
+            labels.append(np.full(len(b), s))
     return np.concatenate(codes), np.concatenate(labels)
+
+
+def load_generator(model_path, meta_path, device="cpu"):
+    """A trained model's constraint generator alone (no identity prepared, no simulator): what its modulation
+    codes need. Returns (ConstraintGenerator in eval mode, its sidecar dict)."""
+    from .networks import ConstraintGenerator, NetworkConfig
+    from .train import _model_config, load_model_meta, load_weights
+
+    meta = load_model_meta(meta_path)
+    _model_config(meta, meta_path)  # its settings readable by this version (InputError naming the file)
+    model = ConstraintGenerator(NetworkConfig.from_dict(meta["network"]), len(meta["identities"]))
+    model = model.to(device=device, dtype=torch.float32)
+    load_weights(model, model_path, meta_path)
+    return model, meta
+
+
+def style_scores(name: str, model, train_weights: list[np.ndarray], seed: int = 0) -> dict:
+    """The modulation codes of a multi-identity model's every training blendweight vector (its identities'
+    ``train_weights`` in training order, concatenated) with each style code, their kNN accuracy and silhouette by
+    style, and their T-SNE for a model name without a -seedN suffix (the report's panel): {codes, labels,
+    disentanglement, embedding (None for a later seed)}."""
+    codes, labels = modulation_codes(model, np.concatenate(train_weights))
+    scores = disentanglement(codes, labels, seed=seed)
+    log.info("%s codes: kNN %.3f, silhouette %.3f", name, scores["knn_accuracy"], scores["silhouette"])
+    embedding = tsne(codes, seed=seed) if seed_base(name) == name else None  # one panel per model (its first seed)
+    return {"codes": codes, "labels": labels, "disentanglement": scores, "embedding": embedding}
+
+
+def evaluate_codes(name: str, model_path, meta_path, train_weights: dict[str, np.ndarray], device="cpu",
+                   seed: int = 0, sources: dict | None = None) -> dict:  # fmt: skip
+    """:func:`style_scores` of a trained multi-identity model from its files and the training blendweights
+    (name -> (n_i,K) ``train_weights`` of project_blendshapes) of the identities it was trained on: {name,
+    identities, codes, labels, disentanglement, embedding}. Needs no lattice, capture or simulation, so it runs
+    beside the model's test-frame evaluation (:func:`evaluate_model` with ``codes=False``). ``sources``: name ->
+    the file each identity's blendweights came from (named by the errors)."""
+    from .io import InputError
+
+    model, meta = load_generator(model_path, meta_path, device=device)
+    trained_on = meta["identities"]
+    if len(trained_on) < 2:
+        raise InputError(meta_path, f"model {name} is trained on one identity ({trained_on}): it has no styles to "
+                                    "score")  # fmt: skip
+    missing = [n for n in trained_on if n not in train_weights]
+    if missing:
+        raise InputError(meta_path, f"trained on {missing}, whose blendweights were not given")
+    K = model.cfg.n_expressions
+    for n in trained_on:
+        if train_weights[n].ndim != 2 or train_weights[n].shape[1] != K:
+            shape = train_weights[n].shape
+            raise InputError((sources or {}).get(n), f"identity {n}: train_weights has shape {shape}, the model "
+                                                     f"takes {K} blendweights")  # fmt: skip
+    return {"name": name, "identities": list(trained_on),
+            **style_scores(name, model, [train_weights[n] for n in trained_on], seed=seed)}  # fmt: skip
 
 
 def disentanglement(codes: np.ndarray, labels: np.ndarray, seed: int = 0, neighbours: int = 10) -> dict:
@@ -189,7 +243,7 @@ def held_out_frames(train_data: IdentityData, test_capture: dict, test_weights: 
 
 
 def evaluate_model(name: str, model_path, meta_path, identities: dict, device="cpu", truth: dict | None = None,
-                   rigs: dict | None = None, bases_path=None, seed: int = 0) -> dict:  # fmt: skip
+                   rigs: dict | None = None, bases_path=None, seed: int = 0, codes: bool = True) -> dict:  # fmt: skip
     """One trained model on the held-out test sequences of its training identities.
 
     identities : name -> (training IdentityData, test capture dict, weights dict of project_blendshapes), its
@@ -198,8 +252,9 @@ def evaluate_model(name: str, model_path, meta_path, identities: dict, device="c
     styles' bases that drive a held-out identity; seed : the T-SNE's. Returns {name, identities (trained on),
     frame_errors (T_all,) [mm], codes (n*S, M) and labels (n*S,), disentanglement (:func:`disentanglement` of
     the codes) and embedding ((n*S, 2) T-SNE of the codes, the first seed's model only: the report's panel)
-    (multi-identity models; else None), cross (list of cross-identity rows)}. The style scores and the T-SNE
-    are made here, per model, so that models evaluated side by side share that work.
+    (multi-identity models with ``codes``; else None), cross (list of cross-identity rows)}. The style scores and
+    the T-SNE are made here, per model, so that models evaluated side by side share that work; with ``codes``
+    False they are left to :func:`evaluate_codes` (the workflow's job beside this one).
     """
 
     from .train import load_model_meta
@@ -220,13 +275,8 @@ def evaluate_model(name: str, model_path, meta_path, identities: dict, device="c
     out = {"name": name, "identities": list(trained_on), "frame_errors": e, "codes": None, "labels": None,
            "disentanglement": None, "embedding": None, "cross": []}  # fmt: skip
     if len(trained_on) > 1:
-        train_w = np.concatenate([identities[n][2]["train_weights"] for n in trained_on])
-        out["codes"], out["labels"] = modulation_codes(ev, train_w)
-        out["disentanglement"] = disentanglement(out["codes"], out["labels"], seed=seed)
-        log.info("%s codes: kNN %.3f, silhouette %.3f", name, out["disentanglement"]["knn_accuracy"],
-                 out["disentanglement"]["silhouette"])  # fmt: skip
-        if seed_base(name) == name:  # one T-SNE panel per model (its first seed)
-            out["embedding"] = tsne(out["codes"], seed=seed)
+        if codes:
+            out.update(style_scores(name, ev.model, [identities[n][2]["train_weights"] for n in trained_on], seed))
 
         def unseen(target: str) -> Inference:
             d, test, w = identities[target]
@@ -263,9 +313,29 @@ def save_model_evaluation(result: dict, out_dir) -> None:
             tmp.write_text(json.dumps(meta, indent=1))
 
 
+def save_model_codes(result: dict, out_dir) -> None:
+    """``out_dir``/codes.npz (codes, labels, embedding) + codes.json (name, identities, disentanglement): the result
+    of :func:`evaluate_codes`, beside the model's evaluation.{npz,json}."""
+    import json
+    from pathlib import Path
+
+    from .io import atomic_path, outputs_together, save_npz
+
+    out_dir = Path(out_dir)
+    arrays = {"codes": result["codes"], "labels": result["labels"]}
+    if result.get("embedding") is not None:
+        arrays["embedding"] = result["embedding"]
+    meta = {k: result[k] for k in ("name", "identities", "disentanglement")}
+    with outputs_together():
+        save_npz(out_dir / "codes.npz", arrays)
+        with atomic_path(out_dir / "codes.json") as tmp:
+            tmp.write_text(json.dumps(meta, indent=1))
+
+
 def load_model_evaluation(folder) -> dict:
-    """The result of :func:`save_model_evaluation` (disentanglement and embedding None where the folder has
-    none: a single-identity model, a later seed's model or an older evaluation)."""
+    """The result of :func:`save_model_evaluation`, with the codes, style scores and embedding of the folder's
+    codes.{npz,json} (:func:`save_model_codes`) where it has them (disentanglement and embedding None where the
+    folder has neither: a single-identity model, a later seed's model or an older evaluation)."""
     from pathlib import Path
 
     from .io import InputError, load_json, load_npz
@@ -275,8 +345,18 @@ def load_model_evaluation(folder) -> dict:
         raise InputError(folder / "evaluation.json", "file not found (not an evaluate-model output folder)")
     meta = load_json(folder / "evaluation.json", ("name", "identities", "cross"), what="evaluation.json")
     arr = load_npz(folder / "evaluation.npz", required=("frame_errors",))
-    return {**meta, "frame_errors": arr["frame_errors"], "codes": arr.get("codes"), "labels": arr.get("labels"),
-            "disentanglement": meta.get("disentanglement"), "embedding": arr.get("embedding")}
+    out = {**meta, "frame_errors": arr["frame_errors"], "codes": arr.get("codes"), "labels": arr.get("labels"),
+           "disentanglement": meta.get("disentanglement"), "embedding": arr.get("embedding")}  # fmt: skip
+    if (folder / "codes.json").is_file():
+        cm = load_json(folder / "codes.json", ("name", "identities", "disentanglement"), what="codes.json")
+        if (cm["name"], cm["identities"]) != (meta["name"], meta["identities"]):
+            theirs, ours = f"{cm['name']} ({cm['identities']})", f"{meta['name']} ({meta['identities']})"
+            raise InputError(folder / "codes.json", f"holds the codes of model {theirs}, not of {ours} as "
+                                                    "evaluation.json")  # fmt: skip
+        ca = load_npz(folder / "codes.npz", required=("codes", "labels"))
+        out.update(codes=ca["codes"], labels=ca["labels"], disentanglement=cm["disentanglement"],
+                   embedding=ca.get("embedding"))  # fmt: skip
+    return out
 
 
 def seed_base(name: str) -> str:

@@ -244,6 +244,12 @@ def table_models(table):
     return seeded(model_names(config["experiments"]["table1"]), TABLE1_SEEDS)
 
 
+def coded_models(table):
+    """The table's models whose modulation codes are scored (evaluate_codes): those trained on several
+    identities."""
+    return [m for m in table_models(table) if len(model_identities(m)) > 1]
+
+
 def evaluation_identities(model):
     """The identities evaluating a model reads: the training identities, and for a model scored on the
     cross-identity tasks the scored held-out ones."""

@@ -3,8 +3,9 @@
 #        expressions and (synthetic identities) the generator's transfer/retarget truth; for the models of
 #        experiments.cross_identity the same of each held-out synthetic identity in a scored pair (a retargeting
 #        source onto a training identity, or a transfer target in a training identity's style).
-# Makes: results/all/evaluate/models/{model}/evaluation.{npz,json} (one model: test errors, modulation codes,
-#        their style scores and T-SNE, cross-identity errors; models evaluate side by side) and results/all/evaluate/{table}/{table1.csv,
+# Makes: results/all/evaluate/models/{model}/evaluation.{npz,json} (one model: test errors, cross-identity errors;
+#        models evaluate side by side), codes.{npz,json} beside them (a multi-identity model's modulation codes,
+#        their style scores and T-SNE: a job of its own that runs beside the evaluation) and results/all/evaluate/{table}/{table1.csv,
 #        table1.md, errors.npz, scatter.png, tsne.png, disentanglement.json, cross_identity.csv}
 #        ({table}: main - the models of experiments.variants; table1 - every Table 1 model).
 
@@ -34,6 +35,41 @@ rule evaluate_model:
     shell:
         "physface evaluate-model {params.args} --model {wildcards.model}={input.models[0]} --model-meta {input.model_metas[0]}"
         " --model-bases {input.model_bases[0]}"
+        " --no-codes --threads {threads} --device {params.device} --seed {params.seed} --out-dir {params.out_dir}"
+        " -v --no-progress 2> {log}"
+
+
+rule evaluate_codes:
+    input:
+        weights=lambda wildcards: [
+            identity_inputs(i)["weights"] for i in model_identities(wildcards.model)
+        ],
+        model=rules.train_actuation.output.model,
+        meta=rules.train_actuation.output.meta,
+    output:
+        npz="results/all/evaluate/models/{model}/codes.npz",
+        json="results/all/evaluate/models/{model}/codes.json",
+    log:
+        "logs/evaluate/codes/{model}.log",
+    benchmark:
+        "benchmarks/evaluate_codes/{model}.tsv"
+    conda:
+        "../envs/physface.yaml"
+    threads: 1
+    resources:
+        mem_mb=3000,
+        runtime=30,
+        gpu=GPUS,
+    params:
+        device=DEVICE,
+        args=lambda wildcards, input: " ".join(
+            f"--identity {i} --weights {w}"
+            for i, w in zip(model_identities(wildcards.model), input.weights)
+        ),
+        out_dir=lambda wildcards, output: os.path.dirname(output.npz),
+        seed=config["seed"],
+    shell:
+        "physface evaluate-codes {params.args} --model {wildcards.model}={input.model} --model-meta {input.meta}"
         " --threads {threads} --device {params.device} --seed {params.seed} --out-dir {params.out_dir}"
         " -v --no-progress 2> {log}"
 
@@ -42,6 +78,9 @@ rule evaluate:
     input:
         results=lambda wildcards: expand(
             rules.evaluate_model.output.json, model=table_models(wildcards.table)
+        ),
+        codes=lambda wildcards: expand(
+            rules.evaluate_codes.output.json, model=coded_models(wildcards.table)
         ),
         weights=[identity_inputs(i)["weights"] for i in TRAIN_IDENTITIES],
     output:

@@ -58,7 +58,9 @@ rule train_actuation:
     priority: 1
     conda:
         "../envs/physface.yaml"
-    threads: 2
+    # one torch thread: alone on 2 cores, a second made a training 9% faster (bench/RESULTS.md) and would keep the
+    # held-out identities' jobs off the other core (--set-threads train_actuation=N where cores sit idle)
+    threads: 1
     resources:
         mem_mb=8000,
         runtime=120,
@@ -104,7 +106,7 @@ rule finetune_contact:
         "benchmarks/finetune_contact/{model}.tsv"
     conda:
         "../envs/physface.yaml"
-    threads: 2
+    threads: 1
     resources:
         mem_mb=8000,
         runtime=120,

@@ -22,6 +22,7 @@ COMMANDS = {
     "train-actuation": "train_actuation",
     "evaluate": "evaluate",
     "evaluate-model": "evaluate_model",
+    "evaluate-codes": "evaluate_codes",
     "evaluate-report": "evaluate_report",
     "infer": "infer",
     "infer-summary": "infer_summary",

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import click
 
-from .options import OUT_DIR, check_per_identity, common_options, threads_option
+from .options import IN_FILE, OUT_DIR, check_per_identity, common_options, threads_option
 
 PER_IDENTITY = ("hexmesh", "embedding", "capture", "test", "meta", "weights", "mapping", "mapping_meta")
 
@@ -78,6 +78,20 @@ def identity_options(func):
     for opt in reversed(opts):
         func = opt(func)
     return func
+
+
+def model_options(example: str):
+    """``--model NAME=model.pt`` (one model, parsed by :func:`parse_model`) and ``--model-meta`` of evaluate-model
+    and evaluate-codes; ``example``: model names for the help."""
+
+    def wrap(func):
+        func = click.option("--model-meta", required=True, type=IN_FILE,
+                            help="Its model.json.")(func)  # fmt: skip
+        return click.option("--model", "model_spec", required=True,
+                            help=f"NAME=model.pt: the model's name in the tables (e.g. {example}) and its file, as "
+                                 "evaluate.")(func)  # fmt: skip
+
+    return wrap
 
 
 def parse_model(spec: str) -> tuple[str, str]:

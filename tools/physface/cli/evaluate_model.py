@@ -4,35 +4,33 @@ from __future__ import annotations
 
 import click
 
-from .evaluate import identity_options, load_inputs
+from .evaluate import identity_options, load_inputs, model_options
 from .options import IN_FILE, OUT_DIR, common_options, threads_option
 
 
 @click.command("evaluate-model")
 @identity_options
-@click.option(
-    "--model",
-    "model_spec",
-    required=True,
-    help="NAME=model.pt: the model's name in the tables (e.g. CSWL, single-id0) and its file, as evaluate.",
-)
-@click.option("--model-meta", required=True, type=IN_FILE, help="Its model.json.")
+@model_options("CSWL, single-id0")
 @click.option("--model-bases", type=IN_FILE, default=None,
               help="Its bases.npz (the training styles' actuation bases, which drive a held-out identity) "
                    "[beside the model].")  # fmt: skip
+@click.option("--codes/--no-codes", default=True,
+              help="Also the modulation codes, their style scores and T-SNE (multi-identity models); --no-codes "
+                   "leaves them to `physface evaluate-codes`, which runs beside this.")  # fmt: skip
 @click.option("--out-dir", required=True, type=OUT_DIR, help="Output folder.")
 @threads_option()
 @common_options
 def command(identities, hexmesh, embedding, capture, test, meta, weights, mapping, mapping_meta, expressions,
-            transfer_truth, retarget_truth, model_spec, model_meta, model_bases, out_dir, threads, device, seed,
+            transfer_truth, retarget_truth, model_spec, model_meta, model_bases, codes, out_dir, threads, device, seed,
             progress):  # fmt: skip
     """Evaluate one trained model (what `physface evaluate` does per model), for `physface evaluate-report`.
 
-    Writes evaluation.npz (frame_errors: per test frame of its training identities [mm]; codes, labels: the
-    modulation codes of every training blendweight vector with each style code; embedding: their T-SNE (--seed),
-    for a model name without a -seedN suffix) and evaluation.json (name, identities, disentanglement: the codes'
-    kNN style accuracy and silhouette; cross: style-transfer and retargeting rows against the given truth,
-    held-out identities among --identity as retargeting sources and transfer targets).
+    Writes evaluation.npz (frame_errors: per test frame of its training identities [mm]; with --codes codes,
+    labels: the modulation codes of every training blendweight vector with each style code; embedding: their
+    T-SNE (--seed), for a model name without a -seedN suffix) and evaluation.json (name, identities,
+    disentanglement: the codes' kNN style accuracy and silhouette, with --codes; cross: style-transfer and
+    retargeting rows against the given truth, held-out identities among --identity as retargeting sources and
+    transfer targets).
 
     Example:
 
@@ -58,4 +56,4 @@ def command(identities, hexmesh, embedding, capture, test, meta, weights, mappin
     data, cross, rigs = load_inputs(identities, hexmesh, embedding, capture, test, meta, weights, mapping,
                                     mapping_meta, expressions, transfer_truth, retarget_truth)  # fmt: skip
     save_model_evaluation(evaluate_model(name, model, model_meta, data, device=device, truth=cross, rigs=rigs,
-                                         bases_path=model_bases, seed=seed), out_dir)  # fmt: skip
+                                         bases_path=model_bases, seed=seed, codes=codes), out_dir)  # fmt: skip

@@ -57,7 +57,7 @@ PER_IDENTITY = ("hexmesh", "embedding", "capture", "meta", "weights", "mapping",
 @click.option("--init-model", type=IN_FILE, default=None,
               help="Start from this trained model.pt (fine-tuning, e.g. with contact) instead of a fresh one.")
 @click.option("--init-meta", type=IN_FILE, default=None, help="Its model.json.")
-@threads_option(default=2)
+@threads_option()
 @common_options
 def command(identities, hexmesh, embedding, capture, meta, weights, mapping, mapping_meta, lattice_fit, expressions,
             config_json, out_model, out_meta, out_log, out_curve, out_bases, checkpoint, resume, init_model, init_meta,
