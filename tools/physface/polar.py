@@ -129,8 +129,13 @@ def _svd_rotation(M: torch.Tensor) -> torch.Tensor:
     return (U @ Vh).permute(1, 2, 0)
 
 
+#: Newton iterations of :func:`polar_rotation` at most (its default; the simulator's compiled local step takes the
+#: same cap)
+MAX_ITER = 30
+
+
 def polar_rotation(
-    M: torch.Tensor, R0: torch.Tensor | None = None, tol: float = 1e-13, max_iter: int = 30
+    M: torch.Tensor, R0: torch.Tensor | None = None, tol: float = 1e-13, max_iter: int = MAX_ITER
 ) -> tuple[torch.Tensor, int]:
     """Rotation factor R in SO(3) of ``M = R S`` for (3,3,*batch) M, optionally warm-started from R0.
 

@@ -327,7 +327,7 @@ class ShapeTargetingSim:
         flat = (3, 3, -1)
         _kernel.local_step(
             x.contiguous().numpy(), self.hexes.numpy(), self.D.numpy(), A.contiguous().reshape(flat).numpy(),
-            R0.contiguous().reshape(flat).numpy(), self.polar_tol**0.5, 30, F.reshape(flat).numpy(),
+            R0.contiguous().reshape(flat).numpy(), self.polar_tol**0.5, pol.MAX_ITER, F.reshape(flat).numpy(),
             R.reshape(flat).numpy(), P.reshape(flat).numpy(), e.numpy(), unsafe.numpy(), force.numpy(),
         )  # fmt: skip
         if bool(unsafe.any()):
