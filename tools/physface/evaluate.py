@@ -75,11 +75,10 @@ def modulation_codes(model, weights: np.ndarray) -> tuple[np.ndarray, np.ndarray
     (n*S, M) codes and (n*S,) style labels."""
     b = torch.as_tensor(weights, dtype=torch.float32, device=model.style_codes.device)
     codes, labels = [], []
-    with torch.no_grad():
-        for s in range(model.style_codes.shape[0]):
-            z = model.code(b, model.style_codes[s].expand(len(b), -1))
-            codes.append(model.modulation_code(z).cpu().numpy())
-            labels.append(np.full(len(b), s))
+    for s in range(model.style_codes.shape[0]):
+        z = model.code(b, model.style_codes[s].expand(len(b), -1))
+        codes.append(model.modulation_code(z).cpu().numpy())
+        labels.append(np.full(len(b), s))
     return np.concatenate(codes), np.concatenate(labels)
 
 
@@ -293,12 +292,8 @@ def evaluate_model(name: str, model_path, meta_path, identities: dict, device="c
 def save_model_evaluation(result: dict, out_dir) -> None:
     """``out_dir``/evaluation.npz (frame_errors, codes, labels, embedding) + evaluation.json (name, identities,
     cross, disentanglement)."""
-    import json
     from pathlib import Path
 
-    from .io import atomic_path, outputs_together, save_npz
-
-    out_dir = Path(out_dir)
     arrays = {"frame_errors": result["frame_errors"]}
     if result["codes"] is not None:
         arrays.update(codes=result["codes"], labels=result["labels"])
@@ -307,28 +302,29 @@ def save_model_evaluation(result: dict, out_dir) -> None:
     meta = {k: result[k] for k in ("name", "identities", "cross")}
     if result.get("disentanglement") is not None:
         meta["disentanglement"] = result["disentanglement"]
-    with outputs_together():
-        save_npz(out_dir / "evaluation.npz", arrays)
-        with atomic_path(out_dir / "evaluation.json") as tmp:
-            tmp.write_text(json.dumps(meta, indent=1))
+    _save_pair(Path(out_dir), "evaluation", arrays, meta)
 
 
 def save_model_codes(result: dict, out_dir) -> None:
     """``out_dir``/codes.npz (codes, labels, embedding) + codes.json (name, identities, disentanglement): the result
     of :func:`evaluate_codes`, beside the model's evaluation.{npz,json}."""
-    import json
     from pathlib import Path
 
-    from .io import atomic_path, outputs_together, save_npz
-
-    out_dir = Path(out_dir)
     arrays = {"codes": result["codes"], "labels": result["labels"]}
     if result.get("embedding") is not None:
         arrays["embedding"] = result["embedding"]
-    meta = {k: result[k] for k in ("name", "identities", "disentanglement")}
+    _save_pair(Path(out_dir), "codes", arrays, {k: result[k] for k in ("name", "identities", "disentanglement")})
+
+
+def _save_pair(out_dir, stem: str, arrays: dict, meta: dict) -> None:
+    """``out_dir``/``stem``.npz of ``arrays`` and ``stem``.json of ``meta``, written together (both or neither)."""
+    import json
+
+    from .io import atomic_path, outputs_together, save_npz
+
     with outputs_together():
-        save_npz(out_dir / "codes.npz", arrays)
-        with atomic_path(out_dir / "codes.json") as tmp:
+        save_npz(out_dir / f"{stem}.npz", arrays)
+        with atomic_path(out_dir / f"{stem}.json") as tmp:
             tmp.write_text(json.dumps(meta, indent=1))
 
 

@@ -62,9 +62,8 @@ rule evaluate_codes:
         gpu=GPUS,
     params:
         device=DEVICE,
-        args=lambda wildcards, input: " ".join(
-            f"--identity {i} --weights {w}"
-            for i, w in zip(model_identities(wildcards.model), input.weights)
+        args=lambda wildcards, input: per_identity_args(
+            input, model_identities(wildcards.model), ("weights",)
         ),
         out_dir=lambda wildcards, output: os.path.dirname(output.npz),
         seed=config["seed"],
@@ -122,9 +121,8 @@ rule evaluate:
         mem_mb=4000,
         runtime=30,
     params:
-        args=lambda wildcards, input: " ".join(
-            f"--identity {i} --weights {w}"
-            for i, w in zip(TRAIN_IDENTITIES, input.weights)
+        args=lambda wildcards, input: per_identity_args(
+            input, TRAIN_IDENTITIES, ("weights",)
         )
         + "".join(f" --model-results {os.path.dirname(r)}" for r in input.results),
         out_dir=lambda wildcards, output: os.path.dirname(output.table),
