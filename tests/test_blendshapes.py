@@ -154,6 +154,23 @@ def test_cli_writes_the_weights(tmp_path):
     assert report["config"]["smoothness"] == 0.01
 
 
+def test_cli_without_test_projects_the_train_split_alone_to_the_same_weights(tmp_path):
+    """The workflow's train_weights.npz (no --test) holds the train split of weights.npz, bit for bit."""
+    neutral, expr, frames, w, seq = make_capture(noise=0.1)
+    cap = write_capture(tmp_path, neutral, expr, frames, seq)
+    both, alone = tmp_path / "weights.npz", tmp_path / "train_weights.npz"
+    smooth = ("--config", '{"smoothness": 0.01}')
+    assert CliRunner().invoke(main, cli_args(cap, both, *smooth)).exit_code == 0
+    args = [a for a in cli_args(cap, alone, *smooth) if a != "--test" and a != str(cap / "test.npz")]
+    res = CliRunner().invoke(main, args)
+    assert res.exit_code == 0, res.output
+    d, ref = load_npz(alone), load_npz(both)
+    assert set(d) == {k for k in ref if not k.startswith("test_")} and "train_weights" in d
+    for k in d:
+        assert np.array_equal(d[k], ref[k]), k
+    assert "rig error train" in res.output and ", test" not in res.output
+
+
 @pytest.mark.parametrize("case", ["vertex_mismatch", "k_mismatch", "nan_frames", "empty", "bad_config"])
 def test_cli_refuses_bad_input(tmp_path, case):
     neutral, expr, frames, w, seq = make_capture()

@@ -38,3 +38,22 @@ def test_no_training_job_of_the_dag_reads_test_frames_or_truth(configfile, tmp_p
 def test_the_tuning_script_reads_no_test_frames():
     src = (ROOT / "bench/short_training.py").read_text()
     assert "test.npz" not in src and "test_weights" not in src and "truth" not in src
+
+
+def test_the_training_waits_for_no_test_frames(tmp_path):
+    """The jobs a training needs (dry run of its model alone) make no test frames and project none: synth_test
+    and project_blendshapes run beside it, and evaluation waits for them."""
+    if SNAKEMAKE is None:
+        pytest.skip("snakemake is not installed")
+
+    def rules(target):
+        cmd = [SNAKEMAKE, "--snakefile", str(ROOT / "Snakefile"), "--configfile", str(ROOT / "config.yaml"),
+               "--directory", str(tmp_path), "-n", "--forceall", target]  # fmt: skip
+        out = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+        assert out.returncode == 0, out.stderr[-3000:]
+        return set(re.findall(r"^(?:local)?rule (\w+):", out.stdout, re.M))
+
+    training = rules("results/all/train_actuation/CSWL/model.pt")
+    assert {"synth", "project_train", "fit_lattice", "pretrain_mapping", "train_actuation"} <= training
+    assert not training & {"synth_test", "project_blendshapes"}
+    assert {"synth_test", "project_blendshapes"} <= rules("results/all/evaluate/models/CSWL/evaluation.json")

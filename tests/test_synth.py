@@ -306,3 +306,53 @@ def test_the_default_truth_lattice_is_one_anchored_piece():
     assert phys.hexmesh.components()[0] == 1 and phys.report.n_unanchored_pieces == 0
     bones = BoneAttachment.from_embedding(phys.hexmesh, phys.embedding)
     ShapeTargetingSim(phys.hexmesh, SimConfig(), attachment=bones.W)  # raises on an unanchored piece
+
+
+def test_the_two_parts_are_the_whole_identity():
+    """part="train" and part="test" make the files of "all" between them, each exactly its own, with the same
+    arrays: the test split's capture noise and pushed lips continue the one noise stream after the train split's
+    draws (a wrong replay would shift the test noise by about noise_mm)."""
+    from physface.synth import PARTS, part_files
+    from physface.synth.generate import CAPTURE_FILES, TRUTH_FILES
+
+    small = {**TINY, "n_expressions": 3, "contact_sheet": False, "interpenetration_fraction": 0.5}
+    cfg = SynthConfig.from_dict(small)
+    assert cfg.noise_mm > 0 and cfg.interpenetration_depth_mm > 0
+    whole = generate_identity(cfg, "id0")
+    parts = {p: generate_identity(cfg, "id0", part=p) for p in ("train", "test")}
+    for kind, every in (("capture", CAPTURE_FILES), ("truth", TRUTH_FILES)):
+        train, test = (set(part_files(p)[kind]) for p in ("train", "test"))
+        assert not train & test and train | test == set(every) and set(part_files("all")[kind]) == set(every)
+        assert set(getattr(whole, kind)) == set(every) - {"contact_sheet.png"}
+        for p, own in (("train", train), ("test", test)):
+            assert set(getattr(parts[p], kind)) == own - {"contact_sheet.png"}, (p, kind)
+            for fname, arrays in getattr(parts[p], kind).items():
+                ref = getattr(whole, kind)[fname]
+                assert set(arrays) == set(ref), fname
+                for k, v in arrays.items():
+                    if v.dtype.kind == "f":  # the contact solve repeats to about 1e-12 mm, not bit for bit
+                        assert np.allclose(v, ref[k], rtol=0, atol=1e-9, equal_nan=True), (p, fname, k)
+                    else:
+                        assert np.array_equal(v, ref[k]), (p, fname, k)
+    pen = whole.truth["test.npz"]["interpenetrated"]
+    assert pen.sum() == round(0.5 * len(pen)) and whole.truth["train.npz"]["interpenetrated"].any()
+    assert "contact_sheet.png" in part_files("train")["capture"] and PARTS == ("all", "train", "test")
+    from physface.cli.synth import command
+
+    assert tuple(next(p for p in command.params if p.name == "part").type.choices) == PARTS
+    with pytest.raises(ValueError, match="unknown part"):
+        generate_identity(cfg, "id0", part="pairs")
+
+
+def test_cli_part_test_writes_the_test_files_alone(tmp_path):
+    import json
+
+    cap, tru = tmp_path / "capture", tmp_path / "truth"
+    r = CliRunner().invoke(main, ["synth", "--identity", "id0", "--config", json.dumps({**TINY, "n_expressions": 3}),
+                                  "--part", "test", "--out-capture", str(cap), "--out-truth", str(tru),
+                                  "--no-progress"])  # fmt: skip
+    assert r.exit_code == 0, r.output
+    assert sorted(p.name for p in cap.iterdir()) == ["test.npz"]
+    assert sorted(p.name for p in tru.iterdir()) == ["retarget.npz", "test.npz", "transfer.npz"]
+    assert load_npz(cap / "test.npz")["face"].shape[0] == TINY["n_test_frames"]
+    assert load_npz(tru / "transfer.npz")["sources"].tolist() == ["id1"]

@@ -180,9 +180,12 @@ def identity_inputs(identity):
         "hexmesh": expand(rules.voxelize.output.hexmesh, identity=identity)[0],
         "embedding": expand(rules.voxelize.output.embedding, identity=identity)[0],
         "capture": expand(rules.synth.output.train, identity=identity)[0],
-        "test": expand(rules.synth.output.test, identity=identity)[0],
+        "test": expand(rules.synth_test.output.test, identity=identity)[0],
         "meta": expand(rules.synth.output.meta, identity=identity)[0],
         "weights": expand(rules.project_blendshapes.output.weights, identity=identity)[
+            0
+        ],
+        "train_weights": expand(rules.project_train.output.weights, identity=identity)[
             0
         ],
         "mapping": expand(rules.pretrain_mapping.output.model, identity=identity)[0],
@@ -201,7 +204,10 @@ TRAIN_INPUTS = PER_IDENTITY_INPUTS + ("lattice_fit", "expressions")
 
 def train_inputs(wildcards):
     ids = model_identities(wildcards.model)
-    return {k: [identity_inputs(i)[k] for i in ids] for k in TRAIN_INPUTS}
+    files = {k: [identity_inputs(i)[k] for i in ids] for k in TRAIN_INPUTS}
+    # the train split's blendweights alone: the training waits for no test frames (rule synth_test)
+    files["weights"] = [identity_inputs(i)["train_weights"] for i in ids]
+    return files
 
 
 def variant_settings(variant):
@@ -270,9 +276,9 @@ def evaluate_inputs(model):
         k: [identity_inputs(i)[k] for i in ids]
         for k in PER_IDENTITY_INPUTS + ("test", "expressions")
     }
-    files["truth"] = [
-        expand(rules.synth.output.truth, identity=i)[0] for i in truth_identities(model)
-    ]
+    truth = truth_identities(model)
+    files["transfer_truth"] = expand(rules.synth_test.output.transfer, identity=truth)
+    files["retarget_truth"] = expand(rules.synth_test.output.retarget, identity=truth)
     files["models"] = expand(rules.train_actuation.output.model, model=model)
     files["model_metas"] = expand(rules.train_actuation.output.meta, model=model)
     files["model_bases"] = expand(rules.train_actuation.output.bases, model=model)
@@ -289,8 +295,12 @@ def evaluate_args(inputs, model):
     if model_seed(model)[0] not in config["experiments"]["cross_identity"]:
         return args
     # synthetic identities carry cross-identity truth (style transfer, retargeting)
-    for ident, truth in zip(truth_identities(model), inputs["truth"]):
-        args += f" --transfer-truth {ident}={truth}/transfer.npz --retarget-truth {ident}={truth}/retarget.npz"
+    for ident, transfer, retarget in zip(
+        truth_identities(model), inputs["transfer_truth"], inputs["retarget_truth"]
+    ):
+        args += (
+            f" --transfer-truth {ident}={transfer} --retarget-truth {ident}={retarget}"
+        )
     return args
 
 

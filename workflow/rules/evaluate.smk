@@ -41,8 +41,10 @@ rule evaluate_model:
 
 rule evaluate_codes:
     input:
+        # the training's blendweights: train_weights.npz, as the model was trained on
         weights=lambda wildcards: [
-            identity_inputs(i)["weights"] for i in model_identities(wildcards.model)
+            identity_inputs(i)["train_weights"]
+            for i in model_identities(wildcards.model)
         ],
         model=rules.train_actuation.output.model,
         meta=rules.train_actuation.output.meta,

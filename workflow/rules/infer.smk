@@ -80,7 +80,7 @@ rule infer_summary:
         ),
         meta=expand(rules.synth.output.meta, identity=INFER_IDENTITIES),
         mandible=expand(rules.synth.output.mandible, identity=INFER_IDENTITIES),
-        test=expand(rules.synth.output.test, identity=INFER_IDENTITIES),
+        test=expand(rules.synth_test.output.test, identity=INFER_IDENTITIES),
     output:
         json="results/all/infer/summary.json",
         md="results/all/infer/summary.md",

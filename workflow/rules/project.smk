@@ -1,7 +1,36 @@
 # Per-identity preprocessing of the capture (paper 4.1, 4.2):
 # Needs: results/{identity}/capture/*.npz (rule synth, or any capture source).
-# Makes: results/{identity}/project_blendshapes/weights.npz (blendweights per frame, linear-rig error) and
-#        results/{identity}/pretrain_mapping/mapping.{pt,json} (phi: material -> canonical) + its report.
+# Makes: results/{identity}/project_blendshapes/weights.npz (blendweights per frame, linear-rig error),
+#        results/{identity}/project_blendshapes/train_weights.npz (the train split alone, the training's, made
+#        before the test frames exist) and results/{identity}/pretrain_mapping/mapping.{pt,json}
+#        (phi: material -> canonical) + its report.
+
+
+rule project_train:
+    input:
+        face=rules.synth.output.face,
+        expressions=rules.synth.output.expressions,
+        train=rules.synth.output.train,
+        meta=rules.synth.output.meta,
+    output:
+        weights="results/{identity}/project_blendshapes/train_weights.npz",
+    log:
+        "logs/project_train/{identity}.log",
+    benchmark:
+        "benchmarks/project_train/{identity}.tsv"
+    priority: IDENTITY_PRIORITY
+    conda:
+        "../envs/physface.yaml"
+    threads: 1
+    resources:
+        mem_mb=2000,
+        runtime=10,
+    params:
+        config=stage_json("project_blendshapes"),
+    shell:
+        "physface project-blendshapes --face {input.face} --expressions {input.expressions}"
+        " --train {input.train} --meta {input.meta} --config '{params.config}'"
+        " --out-weights {output.weights} -v --no-progress 2> {log}"
 
 
 rule project_blendshapes:
@@ -9,7 +38,7 @@ rule project_blendshapes:
         face=rules.synth.output.face,
         expressions=rules.synth.output.expressions,
         train=rules.synth.output.train,
-        test=rules.synth.output.test,
+        test=rules.synth_test.output.test,
         meta=rules.synth.output.meta,
     output:
         weights="results/{identity}/project_blendshapes/weights.npz",

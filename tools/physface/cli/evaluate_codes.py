@@ -12,8 +12,8 @@ from .options import IN_FILE, OUT_DIR, check_per_identity, common_options, say, 
 @click.option("--identity", "identities", multiple=True, required=True,
               help="Training identity of the model (repeat; every one it was trained on).")  # fmt: skip
 @click.option("--weights", multiple=True, required=True, type=IN_FILE,
-              help="project_blendshapes/weights.npz per identity (its train_weights are the codes' "
-                   "blendweights).")  # fmt: skip
+              help="project_blendshapes/train_weights.npz (or weights.npz) per identity: its train_weights "
+                   "are the codes' blendweights.")  # fmt: skip
 @model_options("CSWL, CSWL-seed1")
 @click.option("--out-dir", required=True, type=OUT_DIR, help="Output folder (the model's evaluate-model folder).")
 @threads_option()
@@ -30,8 +30,8 @@ def command(identities, weights, model_spec, model_meta, out_dir, threads, devic
     Example:
 
     \b
-        args=(); for i in id0 id1 id2; do args+=(--identity $i --weights results/$i/project_blendshapes/weights.npz)
-        done
+        args=(); for i in id0 id1 id2; do
+            args+=(--identity $i --weights results/$i/project_blendshapes/train_weights.npz); done
         physface evaluate-codes "${args[@]}" --model CSWL=results/all/train_actuation/CSWL/model.pt \\
             --model-meta results/all/train_actuation/CSWL/model.json --out-dir results/all/evaluate/models/CSWL
     """

@@ -19,7 +19,12 @@ log = logging.getLogger("physface.project_blendshapes")
     "--expressions", required=True, type=IN_FILE, help="capture/expressions.npz (K expressions)."
 )
 @click.option("--train", required=True, type=IN_FILE, help="capture/train.npz (frames).")
-@click.option("--test", required=True, type=IN_FILE, help="capture/test.npz (held-out frames).")
+@click.option(
+    "--test",
+    type=IN_FILE,
+    default=None,
+    help="capture/test.npz (held-out frames); without it only the train split is projected (test_* absent).",
+)
 @click.option(
     "--meta",
     type=IN_FILE,
@@ -31,13 +36,14 @@ log = logging.getLogger("physface.project_blendshapes")
 @click.option("--config", "config_json", default=None, help="ProjectConfig fields as a JSON object.")
 @common_options(device=False, seed=False)
 def command(face, expressions, train, test, meta, out_weights, out_report, config_json, progress):
-    """Project every train and test frame onto the identity's K static expressions (paper section 4.1).
+    """Project every train (and test) frame onto the identity's K static expressions (paper section 4.1).
 
     Per frame, the blendweights in [0, 1] that best reproduce the frame's face vertices from the neutral plus
     the weighted expression deltas (bounded least squares, all frames solved together), optionally with a
     temporal-smoothness term between consecutive frames of a sequence. Also reports the fit residual per
     frame and the linear-blendshape-rig error of each split [mm]. Nothing is written unless every input is
-    consistent.
+    consistent. Each split is projected on its own: the train split's arrays are the same with or without
+    --test (the workflow projects the train split alone for the training, before the test frames exist).
 
     Example:
 
@@ -57,11 +63,11 @@ def command(face, expressions, train, test, meta, out_weights, out_report, confi
     paths = {"face": face, "expressions": expressions, "train": train, "test": test, "meta": meta}
     face_d = load_npz(face, required=("vertices",))
     expr_d = load_npz(expressions, required=("face",))
-    splits = {s: load_npz(paths[s], required=("face", "sequence")) for s in ("train", "test")}
+    splits = {s: load_npz(paths[s], required=("face", "sequence")) for s in ("train", "test") if paths[s]}
     names = load_npz(meta, required=("expression_names",))["expression_names"] if meta else None
     neutral = face_d["vertices"]
     check_same_scale(expressions, expr_d["face"], face, neutral, what="the expressions")
-    for s in ("train", "test"):
+    for s in splits:
         check_same_scale(paths[s], splits[s]["face"], face, neutral, what="the captured faces")
     arrays, report = project_capture(face_d, expr_d, splits, config, names=names, paths=paths)
 
@@ -70,11 +76,9 @@ def command(face, expressions, train, test, meta, out_weights, out_report, confi
             tmp = stack.enter_context(atomic_path(out_report, suffix=".json"))
             tmp.write_text(json.dumps(report, indent=2) + "\n")
         save_npz(out_weights, arrays)
-    for s in ("train", "test"):
+    for s in splits:
         r = report["splits"][s]
         log.info("%s: %d frames, rig error %.4f mm (max frame %.4f mm), %d iterations",
                  s, r["n_frames"], r["rig_error_mm"], r["max_residual_mm"], r["iterations"])  # fmt: skip
-    say(
-        f"rig error train {report['splits']['train']['rig_error_mm']:.4f} mm, "
-        f"test {report['splits']['test']['rig_error_mm']:.4f} mm -> {out_weights}"
-    )
+    errors = ", ".join(f"{s} {report['splits'][s]['rig_error_mm']:.4f} mm" for s in splits)
+    say(f"rig error {errors} -> {out_weights}")

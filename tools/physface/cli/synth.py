@@ -26,9 +26,18 @@ log = logging.getLogger("physface.synth")
     type=OUT_DIR,
     help="Ground-truth folder (results/{identity}/truth): read by evaluation only.",
 )
+@click.option(
+    "--part",
+    type=click.Choice(("all", "train", "test")),  # physface.synth.PARTS (not imported here: --help stays quick)
+    default="all",
+    show_default=True,
+    help="What to make: all; train (every capture file but test.npz, and the truth of the expressions and train "
+    "frames); test (capture/test.npz and the truth test.npz, transfer.npz, retarget.npz). The two parts together "
+    "are the whole identity, the same arrays as all.",
+)
 @threads_option()
 @common_options(device=False, seed=False)
-def command(identity, config_json, out_capture, out_truth, threads, progress):
+def command(identity, config_json, out_capture, out_truth, part, threads, progress):
     """Generate one synthetic identity: neutral meshes, K expressions and performances, simulated.
 
     The identity is a smooth deformation of a procedural template (or, with the config's template {"source":
@@ -37,10 +46,15 @@ def command(identity, config_json, out_capture, out_truth, threads, progress):
     Everything is deterministic in the config's seed and the identity's name (--seed is not used: the data
     set's seed is part of the config). Every file is computed first and written at the end, atomically.
 
+    --part train and --part test split the work in two jobs: the workflow makes the test frames and the
+    cross-identity truth (read by evaluation only) beside the training, which needs the train part alone.
+
     Example:
 
     \b
         physface synth --identity id0 --config '{"seed": 0}' \\
+            --out-capture results/id0/capture --out-truth results/id0/truth
+        physface synth --identity id0 --config '{"seed": 0}' --part test \\
             --out-capture results/id0/capture --out-truth results/id0/truth
     """
     import torch
@@ -56,7 +70,7 @@ def command(identity, config_json, out_capture, out_truth, threads, progress):
     if identity not in cfg.all_identities:
         raise click.BadParameter(f"unknown identity {identity!r}; the config names {cfg.all_identities}",
                                  param_hint="--identity")  # fmt: skip
-    out = generate_identity(cfg, identity, progress=progress)
+    out = generate_identity(cfg, identity, progress=progress, part=part)
     paths = out.write(out_capture, out_truth)
-    log.info("%s: wrote %d files (%d hexes, %.1f s)", identity, len(paths), out.stats["n_hexes"],
+    log.info("%s (%s): wrote %d files (%d hexes, %.1f s)", identity, part, len(paths), out.stats["n_hexes"],
              out.stats["seconds_total"])  # fmt: skip

@@ -32,7 +32,7 @@ PER_IDENTITY = ("hexmesh", "embedding", "capture", "meta", "weights", "mapping",
     multiple=True,
     required=True,
     type=IN_FILE,
-    help="project_blendshapes/weights.npz per identity.",
+    help="project_blendshapes/train_weights.npz (or weights.npz) per identity: its train_weights.",
 )
 @click.option(
     "--mapping", multiple=True, required=True, type=IN_FILE, help="mapping.pt per identity."
@@ -88,7 +88,7 @@ def command(identities, hexmesh, embedding, capture, meta, weights, mapping, map
         args=(); for i in id0 id1 id2; do r=results/$i; args+=(--identity $i \\
             --hexmesh $r/voxelize/hexmesh.npz --embedding $r/voxelize/embedding.npz \\
             --capture $r/capture/train.npz --meta $r/capture/meta.npz \\
-            --weights $r/project_blendshapes/weights.npz --mapping $r/pretrain_mapping/mapping.pt \\
+            --weights $r/project_blendshapes/train_weights.npz --mapping $r/pretrain_mapping/mapping.pt \\
             --mapping-meta $r/pretrain_mapping/mapping.json \\
             --lattice-fit $r/fit_lattice/lattice_fit.npz --expressions $r/capture/expressions.npz); done
         m=results/all/train_actuation/CSWL

@@ -5,11 +5,13 @@ Only this package and the evaluation stage may touch an identity's ``truth/`` fo
 
 from .generate import (
     CAPTURE_FILES,
+    PARTS,
     TRUTH_FILES,
     SynthConfig,
     SynthOutput,
     generate_identity,
     identity_physics,
+    part_files,
     sample_curves,  # fmt: skip
     sample_identity,
     sample_style,
@@ -17,6 +19,7 @@ from .generate import (
 from .identity import IdentityParams, psi, psi_inverse, psi_jacobian
 from .template import Template, build_template
 
-__all__ = ["CAPTURE_FILES", "TRUTH_FILES", "IdentityParams", "SynthConfig", "SynthOutput", "Template",
-           "build_template", "generate_identity", "identity_physics", "psi", "psi_inverse", "psi_jacobian",
+__all__ = ["CAPTURE_FILES", "PARTS", "TRUTH_FILES", "IdentityParams", "SynthConfig", "SynthOutput", "Template",
+           "build_template", "generate_identity", "identity_physics", "part_files", "psi", "psi_inverse",
+           "psi_jacobian",
            "sample_curves", "sample_identity", "sample_style"]  # fmt: skip

@@ -14,7 +14,10 @@ Pipeline for identity ``name`` (everything deterministic in ``(seed, name)``):
    (``interpenetration_depth_mm``); the noise-free faces and every generating parameter go to ``truth/``,
    plus style-transfer and retargeting truth for the configured pairs (on the first ``pair_frames`` test frames).
 
-Output layout: data_layout.md ("The capture format"); the truth files are listed in :data:`TRUTH_FILES`.
+Output layout: data_layout.md ("The capture format"); the truth files are listed in :data:`TRUTH_FILES`. An
+identity is made whole or in two parts (:data:`PARTS`, :func:`part_files`): what the training reads, and the test
+frames with the cross-identity truth on them, which only evaluation reads (the workflow makes them beside the
+training).
 """
 
 from __future__ import annotations
@@ -42,6 +45,23 @@ CAPTURE_FILES = ("face.npz", "skull.npz", "mandible.npz", "template.npz", "meta.
                  "train.npz", "test.npz", "contact_sheet.png")  # fmt: skip
 TRUTH_FILES = ("identity.npz", "style.npz", "muscles.npz", "hexmesh.npz", "expressions.npz", "train.npz",
                "test.npz", "transfer.npz", "retarget.npz")  # fmt: skip
+# what each part of an identity writes (generate_identity's ``part``): "train" everything the training reads and
+# its truth, "test" the test frames and the cross-identity truth on them (read by evaluation only), "all" both
+TEST_PART_FILES = {"capture": ("test.npz",), "truth": ("test.npz", "transfer.npz", "retarget.npz")}
+PARTS = ("all", "train", "test")
+
+
+def part_files(part: str) -> dict[str, tuple[str, ...]]:
+    """{"capture": file names, "truth": file names} that ``part`` (one of :data:`PARTS`) writes."""
+    if part not in PARTS:
+        raise ValueError(f"unknown part {part!r}: one of {PARTS}")
+    every = {"capture": CAPTURE_FILES, "truth": TRUTH_FILES}
+    if part == "all":
+        return every
+    test = {k: tuple(f for f in v if f in TEST_PART_FILES[k]) for k, v in every.items()}
+    if part == "test":
+        return test
+    return {k: tuple(f for f in v if f not in test[k]) for k, v in every.items()}
 
 
 def _default_identities():
@@ -493,6 +513,7 @@ class SynthOutput:
     truth: dict = field(default_factory=dict)
     sheet: np.ndarray | None = None  # (h,w,3) uint8
     stats: dict = field(default_factory=dict)
+    part: str = "all"  # generate_identity's: "test" writes no contact sheet
 
     def write(self, capture_dir, truth_dir) -> list[Path]:
         """Write every file (temporary names first, all renamed at the end); returns the written paths."""
@@ -505,10 +526,11 @@ class SynthOutput:
                     tmp = stack.enter_context(atomic_path(path, suffix=".npz"))
                     save_npz(tmp, arrays)
                     written.append(path)
-            path = capture_dir / "contact_sheet.png"
-            tmp = stack.enter_context(atomic_path(path, suffix=".png"))
-            _write_png(tmp, self.sheet if self.sheet is not None else np.zeros((1, 1, 3), np.uint8))
-            written.append(path)
+            if "contact_sheet.png" in part_files(self.part)["capture"]:
+                path = capture_dir / "contact_sheet.png"
+                tmp = stack.enter_context(atomic_path(path, suffix=".png"))
+                _write_png(tmp, self.sheet if self.sheet is not None else np.zeros((1, 1, 3), np.uint8))
+                written.append(path)
         return written
 
 
@@ -529,10 +551,27 @@ def _interpenetrate(face, tpl: Template, frame: np.ndarray, frames: np.ndarray, 
     return out
 
 
-def generate_identity(config: SynthConfig, name: str, progress: bool = False) -> SynthOutput:
-    """Everything for identity ``name`` (must be one of config.identities): capture, truth and contact sheet."""
+def _capture_noise(config: SynthConfig, rng: np.random.Generator, n_frames: int, n_vertices: int):
+    """One split's draws from the identity's capture-noise stream, in stream order: (frames whose lower lip is
+    pushed up (T,) bool, Gaussian noise (T,V,3) [mm])."""
+    pen = np.zeros(n_frames, bool)
+    n_pen = int(round(config.interpenetration_fraction * n_frames))
+    if n_pen and config.interpenetration_depth_mm > 0:
+        pen[rng.choice(n_frames, size=n_pen, replace=False)] = True
+    return pen, config.noise_mm * rng.standard_normal((n_frames, n_vertices, 3))
+
+
+def generate_identity(config: SynthConfig, name: str, progress: bool = False, part: str = "all") -> SynthOutput:
+    """Identity ``name`` (one of config.identities): capture, truth and contact sheet.
+
+    ``part`` (:data:`PARTS`, files by :func:`part_files`): "train" makes everything but the test frames and the
+    cross-identity truth on them, "test" those alone, "all" both. The parts are the same arrays as "all" (to the
+    contact solve's repeatability): the test split's capture noise continues the identity's one noise stream
+    after the train split's draws, which "test" replays without simulating the train frames."""
     if name not in config.all_identities:
         raise ValueError(f"unknown identity {name!r}: the synth config names {config.all_identities}")
+    files = part_files(part)
+    want = {"train": part != "test", "test": part != "train"}
     t0, c0 = time.perf_counter(), time.process_time()
     torch_threads = torch.get_num_threads()
     tpl = config.build_template()
@@ -542,111 +581,116 @@ def generate_identity(config: SynthConfig, name: str, progress: bool = False) ->
     log.info("%s: lattice %d hexes, %d nodes (%d virtual copies) at %.2f mm", name, phys.hexmesh.n_hexes,
              phys.hexmesh.n_nodes, phys.report.n_virtual_copies, config.sim_spacing_mm)  # fmt: skip
     K = config.n_expressions
+    V = len(phys.meshes["face"][0])
     names = ph.expression_names(K)
     style = sample_style(config, name)
-    out = SynthOutput()
+    out = SynthOutput(part=part)
+    its, contacts = [], []
     # --- static expressions
-    act_e, ang_e, pro_e = style(np.eye(K))
-    jaw_e = ph.jaw_transforms(phys.frame, ang_e, pro_e)
-    face_e, info_e = phys.solve(act_e, jaw_e, None, progress, desc=f"{name} expressions")
+    if want["train"]:
+        act_e, ang_e, pro_e = style(np.eye(K))
+        jaw_e = ph.jaw_transforms(phys.frame, ang_e, pro_e)
+        face_e, info_e = phys.solve(act_e, jaw_e, None, progress, desc=f"{name} expressions")
+        its.append(info_e["iterations"])
+        contacts.append((info_e["contact"], info_e["contact_unconverged"]))
     # --- performances
     rng = rng_for(config.seed, "capture", name)
     truth_split, capture_split = {}, {}
-    its = [info_e["iterations"]]
-    contacts = [(info_e["contact"], info_e["contact_unconverged"])]
     for split in ("train", "test"):
         b, seq = sample_curves(config, name, split)
+        if not want[split]:  # its draws only, so that the next split's noise is the same as in "all"
+            _capture_noise(config, rng, len(b), V)
+            continue
         act, ang, pro = style(b)
         jaw = ph.jaw_transforms(phys.frame, ang, pro)
         face, info = phys.solve(act, jaw, seq, progress, desc=f"{name} {split}")
         its.append(info["iterations"])
         contacts.append((info["contact"], info["contact_unconverged"]))
-        T = len(b)
-        n_pen = int(round(config.interpenetration_fraction * T))
-        pen = np.zeros(T, bool)
-        if n_pen and config.interpenetration_depth_mm > 0:
-            pen[rng.choice(T, size=n_pen, replace=False)] = True
-        noisy = face + config.noise_mm * rng.standard_normal(face.shape)
-        noisy = _interpenetrate(noisy, tpl, phys.frame, np.flatnonzero(pen), config.interpenetration_depth_mm)
+        pen, noise = _capture_noise(config, rng, len(b), V)
+        noisy = _interpenetrate(face + noise, tpl, phys.frame, np.flatnonzero(pen), config.interpenetration_depth_mm)
         capture_split[split] = {"face": noisy, "mandible": jaw, "sequence": seq}
         truth_split[split] = {"blendweights": b, "activations": act, "jaw_angle": ang, "jaw_protrusion": pro,
                               "mandible": jaw, "face_clean": face, "interpenetrated": pen, "sequence": seq,
                               "contact": info["contact"]}  # fmt: skip
     # --- cross-identity truth on the test curves
-    Tt = min(config.pair_frames, config.n_test_frames)  # the pair truth covers the first Tt test frames
-    b_test, seq_test = truth_split["test"]["blendweights"][:Tt], truth_split["test"]["sequence"][:Tt]
     cross = {}
-    for key, pairs in (("transfer", config.transfer_pairs), ("retarget", config.retarget_pairs)):
-        srcs = [src for tgt, src in pairs if tgt == name]
-        res = {"sources": np.array(srcs, dtype=str), "blendweights": [], "activations": [], "jaw_angle": [],
-               "jaw_protrusion": [], "mandible": [], "face": []}  # fmt: skip
-        for src in srcs:
-            if key == "transfer":  # my geometry, the source's style, my test curves
-                bb, sq, st = b_test, seq_test, sample_style(config, src)
-            else:  # my geometry and style, the source's test curves
-                (bb, sq), st = (v[:Tt] for v in sample_curves(config, src, "test")), style
-            a, g, p = st(bb)
-            jw = ph.jaw_transforms(phys.frame, g, p)
-            f, info = phys.solve(a, jw, sq, progress, desc=f"{name} {key} {src}")
-            its.append(info["iterations"])
-            contacts.append((info["contact"], info["contact_unconverged"]))
-            for k, v in (("blendweights", bb), ("activations", a), ("jaw_angle", g), ("jaw_protrusion", p),
-                         ("mandible", jw), ("face", f)):  # fmt: skip
-                res[k].append(v)
-        V = len(tpl.face_vertices)
-        empty = {"blendweights": (Tt, K), "activations": (Tt, ph.M_MUSCLES), "jaw_angle": (Tt,),
-                 "jaw_protrusion": (Tt,), "mandible": (Tt, 4, 4), "face": (Tt, V, 3)}  # fmt: skip
-        for k, shp in empty.items():
-            res[k] = np.stack(res[k]) if res[k] else np.zeros((0, *shp))
-        res["sources"] = res["sources"].astype("<U64") if len(srcs) else np.zeros(0, "<U64")
-        cross[key] = res
+    if want["test"]:
+        Tt = min(config.pair_frames, config.n_test_frames)  # the pair truth covers the first Tt test frames
+        b_test, seq_test = truth_split["test"]["blendweights"][:Tt], truth_split["test"]["sequence"][:Tt]
+        for key, pairs in (("transfer", config.transfer_pairs), ("retarget", config.retarget_pairs)):
+            srcs = [src for tgt, src in pairs if tgt == name]
+            res = {"sources": np.array(srcs, dtype=str), "blendweights": [], "activations": [], "jaw_angle": [],
+                   "jaw_protrusion": [], "mandible": [], "face": []}  # fmt: skip
+            for src in srcs:
+                if key == "transfer":  # my geometry, the source's style, my test curves
+                    bb, sq, st = b_test, seq_test, sample_style(config, src)
+                else:  # my geometry and style, the source's test curves
+                    (bb, sq), st = (v[:Tt] for v in sample_curves(config, src, "test")), style
+                a, g, p = st(bb)
+                jw = ph.jaw_transforms(phys.frame, g, p)
+                f, info = phys.solve(a, jw, sq, progress, desc=f"{name} {key} {src}")
+                its.append(info["iterations"])
+                contacts.append((info["contact"], info["contact_unconverged"]))
+                for k, v in (("blendweights", bb), ("activations", a), ("jaw_angle", g), ("jaw_protrusion", p),
+                             ("mandible", jw), ("face", f)):  # fmt: skip
+                    res[k].append(v)
+            empty = {"blendweights": (Tt, K), "activations": (Tt, ph.M_MUSCLES), "jaw_angle": (Tt,),
+                     "jaw_protrusion": (Tt,), "mandible": (Tt, 4, 4), "face": (Tt, V, 3)}  # fmt: skip
+            for k, shp in empty.items():
+                res[k] = np.stack(res[k]) if res[k] else np.zeros((0, *shp))
+            res["sources"] = res["sources"].astype("<U64") if len(srcs) else np.zeros(0, "<U64")
+            cross[key] = res
     t_sim = time.perf_counter() - t0 - t_tpl - t_vox
-    # --- capture
-    m = phys.meshes
-    out.capture["face.npz"] = {"vertices": m["face"][0], "faces": m["face"][1]}
-    out.capture["skull.npz"] = {"vertices": m["skull"][0], "faces": m["skull"][1]}
-    out.capture["mandible.npz"] = {"vertices": m["mandible"][0], "faces": m["mandible"][1]}
-    out.capture["template.npz"] = {"face_vertices": tpl.face_vertices, "skull_vertices": tpl.skull_vertices,
+    hm = phys.hexmesh
+    capture, truth = {}, {}
+    if want["train"]:
+        # --- capture
+        m = phys.meshes
+        capture["face.npz"] = {"vertices": m["face"][0], "faces": m["face"][1]}
+        capture["skull.npz"] = {"vertices": m["skull"][0], "faces": m["skull"][1]}
+        capture["mandible.npz"] = {"vertices": m["mandible"][0], "faces": m["mandible"][1]}
+        capture["template.npz"] = {"face_vertices": tpl.face_vertices, "skull_vertices": tpl.skull_vertices,
                                    "mandible_vertices": tpl.mandible_vertices, "jaw_origin": tpl.jaw_origin,
                                    "jaw_axis": tpl.jaw_axis}  # fmt: skip
-    out.capture["meta.npz"] = {"lip_mask": tpl.lip_mask.copy(), "jaw_origin": phys.frame[:3, 3].copy(),
+        capture["meta.npz"] = {"lip_mask": tpl.lip_mask.copy(), "jaw_origin": phys.frame[:3, 3].copy(),
                                "jaw_axis": phys.frame[:3, 0].copy(), "jaw_frame": phys.frame,
                                "expression_names": np.array(names, dtype="<U64"),
                                "fps": np.float64(config.fps)}  # fmt: skip
-    out.capture["expressions.npz"] = {"face": face_e, "mandible": jaw_e}
-    out.capture["train.npz"] = capture_split["train"]
-    out.capture["test.npz"] = capture_split["test"]
-    # --- truth
-    out.truth["identity.npz"] = {**phys.params.to_arrays(), "upper_lip": tpl.upper_lip.copy(),
+        capture["expressions.npz"] = {"face": face_e, "mandible": jaw_e}
+        # --- truth
+        truth["identity.npz"] = {**phys.params.to_arrays(), "upper_lip": tpl.upper_lip.copy(),
                                  "lower_lip": tpl.lower_lip.copy(), "name": np.array(name),
                                  "seed": np.int64(config.seed)}  # fmt: skip
-    out.truth["style.npz"] = {**style.to_arrays(), "expression_names": np.array(names, dtype="<U64"),
+        truth["style.npz"] = {**style.to_arrays(), "expression_names": np.array(names, dtype="<U64"),
                               "channel_names": np.array(ph.MUSCLE_NAMES + ph.JAW_CHANNELS, dtype="<U64")}  # fmt: skip
-    muscles = ph.build_muscles(tpl, config.muscle_depth_mm, config.muscle_radius_mm)
-    out.truth["muscles.npz"] = muscles.to_arrays()
-    hm = phys.hexmesh
-    out.truth["hexmesh.npz"] = {"nodes": hm.nodes, "hexes": hm.hexes, "spacing_mm": np.float64(hm.spacing),
+        muscles = ph.build_muscles(tpl, config.muscle_depth_mm, config.muscle_radius_mm)
+        truth["muscles.npz"] = muscles.to_arrays()
+        truth["hexmesh.npz"] = {"nodes": hm.nodes, "hexes": hm.hexes, "spacing_mm": np.float64(hm.spacing),
                                 "origin_mm": hm.origin, "ijk": hm.ijk}  # fmt: skip
-    out.truth["expressions.npz"] = {"blendweights": np.eye(K), "activations": act_e, "jaw_angle": ang_e,
+        truth["expressions.npz"] = {"blendweights": np.eye(K), "activations": act_e, "jaw_angle": ang_e,
                                     "jaw_protrusion": pro_e, "mandible": jaw_e, "face_clean": face_e}  # fmt: skip
-    out.truth["train.npz"] = truth_split["train"]
-    out.truth["test.npz"] = truth_split["test"]
-    out.truth["transfer.npz"] = cross["transfer"]
-    out.truth["retarget.npz"] = cross["retarget"]
-    if config.contact_sheet:
-        out.sheet = render_contact_sheet(m["face"][0], m["face"][1], face_e, names, title=name)
+        if config.contact_sheet:
+            out.sheet = render_contact_sheet(m["face"][0], m["face"][1], face_e, names, title=name)
+    for split in capture_split:
+        capture[f"{split}.npz"] = capture_split[split]
+        truth[f"{split}.npz"] = truth_split[split]
+    truth.update({f"{k}.npz": v for k, v in cross.items()})
+    # in the files' order (data_layout.md); each part makes exactly its files
+    assert set(capture) == set(files["capture"]) - {"contact_sheet.png"} and set(truth) == set(files["truth"])
+    out.capture = {f: capture[f] for f in files["capture"] if f in capture}
+    out.truth = {f: truth[f] for f in files["truth"]}
     its = np.concatenate(its)
     n_contact = int(sum(c.sum() for c, _ in contacts))
     n_unconverged = int(sum(u.sum() for _, u in contacts))
-    out.stats = {"identity": name, "n_hexes": hm.n_hexes, "n_nodes": hm.n_nodes,
+    out.stats = {"identity": name, "part": part, "n_hexes": hm.n_hexes, "n_nodes": hm.n_nodes,
                  "n_virtual_copies": phys.report.n_virtual_copies, "n_face_vertices": len(tpl.face_vertices),
                  "n_frames": int(len(its)), "iterations_mean": float(its.mean()), "iterations_max": int(its.max()),
                  "n_contact_frames": n_contact, "n_contact_unconverged": n_unconverged,
                  "seconds_template": t_tpl, "seconds_voxelize_warp": t_vox, "seconds_simulate": t_sim,
                  "seconds_total": time.perf_counter() - t0, "cpu_seconds_total": time.process_time() - c0,
                  "torch_threads": torch_threads}  # fmt: skip
-    log.info("%s: %d frames simulated (PD iterations mean %.1f, max %d; %d with contact) in %.1f s total", name,
-             len(its), its.mean(), its.max(), n_contact, out.stats["seconds_total"])  # fmt: skip
+    log.info("%s (%s): %d frames simulated (PD iterations mean %.1f, max %d; %d with contact) in %.1f s total", name,
+             part, len(its), its.mean(), its.max(), n_contact, out.stats["seconds_total"])  # fmt: skip
     return out
 
 
