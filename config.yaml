@@ -13,6 +13,7 @@ experiments:
     displacement: {steps: 1500, lr: 3.0e-3, val_every: 100}  # no physics: validation 0.99 mm at step 200, 0.73 at 1600
     yang2022: {lr: 1.0e-5}        # SIREN in every layer: a third of the others' lr, the ratio that trained it best at 300 steps before
   cross_identity: [CSWL, N]       # models scored on style transfer / retargeting against the synthetic truth
+  tsne_points: 6000               # codes in a model's T-SNE panel (all 21,600 of the default: 7 min instead of 45 s on one core)
   infer:                          # inference examples per training identity (results/{identity}/infer/{task})
     model: CSWL                   # the trained model that drives them
     frames: 30                    # first test frames of the transfer, retarget and effect examples

@@ -86,7 +86,9 @@ def test_table1_has_every_variant_and_the_rig(run):
     again = disentanglement(ev["codes"], ev["labels"])
     assert scores["CSWL"]["knn_accuracy"] == pytest.approx(again["knn_accuracy"])
     assert scores["CSWL"]["silhouette"] == pytest.approx(again["silhouette"])
-    assert ev["embedding"].shape == (len(ev["labels"]), 2)  # the T-SNE panel, made by the model's evaluation
+    # the T-SNE panel, made by the model's evaluation: every code where they are fewer than experiments.tsne_points
+    assert len(ev["labels"]) < 6000 and np.array_equal(ev["embedding_index"], np.arange(len(ev["labels"])))
+    assert ev["embedding"].shape == (len(ev["labels"]), 2)
     assert "embedding" not in np.load(run / "results/all/evaluate/models/CSWL-seed1/codes.npz")
     assert not (run / "results/all/evaluate/models/single-id0/codes.npz").exists()  # one identity: no styles
     assert (run / "results/all/evaluate/main/tsne.png").stat().st_size > 1000
@@ -96,6 +98,12 @@ def test_cross_identity_errors_for_every_multi_identity_model(run):
     rows = list(csv.DictReader(open(run / "results/all/evaluate/table1/cross_identity.csv")))
     got = {(r["model"], r["task"], r["target"], r["source"], r["heldout"]) for r in rows}
     multi = ("N", "CSWL", "N-seed1", "CSWL-seed1")  # experiments.cross_identity, with both seeds of Table 1
+    # the rows: evaluate_cross's job (cross.json), beside the test frames' (evaluate_model --no-cross)
+    for m in multi:
+        folder = run / f"results/all/evaluate/models/{m}"
+        assert json.loads((folder / "evaluation.json").read_text())["cross"] == []
+        assert len(json.loads((folder / "cross.json").read_text())["cross"]) == 4
+    assert not (run / "results/all/evaluate/models/CS/cross.json").exists()  # not in experiments.cross_identity
     # tests/e2e/config.yaml: id0 and id1 trained on; held-out id3 an unseen transfer target in id0's style (its own
     # lattice and mapping) and a retargeting source onto id0
     pairs = {("transfer", "id0", "id1", ""), ("retarget", "id0", "id1", ""), ("transfer", "id3", "id0", "target"),
@@ -287,8 +295,8 @@ def _run_example(command: str, cwd: Path, replacements: dict[str, str], outputs:
 
 # the examples that run on the tiny DAG's files as they are (in a copy of its results), with what makes them quick
 EXAMPLES = {
-    "fit-lattice": {}, "project-blendshapes": {}, "evaluate-model": {}, "evaluate-codes": {}, "evaluate": {},
-    "evaluate-report": {},
+    "fit-lattice": {}, "project-blendshapes": {}, "evaluate-model": {}, "evaluate-codes": {}, "evaluate-cross": {},
+    "evaluate": {}, "evaluate-report": {},
     "render-video": {}, "infer-summary": {}, "infer": {"--out-dir": "--frames 3 --out-dir"},
     "train-actuation": {"for i in id0 id1 id2": "for i in id0",
                         '"fit_steps": 1000': '"fit_steps": 2, "steps": 1, "fit_frames": 2, "fit_points": 256, '
@@ -307,6 +315,7 @@ OUTPUTS = {
     "project-blendshapes": ["results/id0/project_blendshapes/weights.npz"],
     "evaluate-model": [f"results/all/evaluate/models/CSWL/evaluation.{x}" for x in ("npz", "json")],
     "evaluate-codes": [f"results/all/evaluate/models/CSWL/codes.{x}" for x in ("npz", "json")],
+    "evaluate-cross": ["results/all/evaluate/models/CSWL/cross.json"],
     "evaluate": [f"results/all/evaluate/main/{f}" for f in EVALUATE],
     "evaluate-report": [f"results/all/evaluate/main/{f}" for f in EVALUATE],
     "render-video": [f"results/id0/infer/reconstruct/video.mp4{x}" for x in ("", ".json")],

@@ -159,6 +159,32 @@ def test_held_out_identities_are_retargeting_sources_and_unseen_transfer_targets
     table = list(csv.DictReader(open(tmp_path / "report/cross_identity.csv")))
     assert [(r["task"], r["heldout"], r["own_style_error_mm"]) for r in table] == [
         ("transfer", "target", ""), ("retarget", "source", "")]  # fmt: skip
+    # the workflow's split: the cross-identity rows in a job of their own (evaluate_cross, cross.json), the test
+    # frames without them (cross=False); the report reads the folder as one evaluation
+    from physface.evaluate import evaluate_cross, load_model_evaluation, save_model_cross, save_model_evaluation
+
+    alone = evaluate_cross("M", tmp_path / "m.pt", tmp_path / "m.json", identities, truth, rigs=rigs)
+    assert alone["identities"] == ["a", "b"] and alone["cross"] == rows
+    bare = evaluate_model("M", tmp_path / "m.pt", tmp_path / "m.json", identities, truth=truth, rigs=rigs,
+                          cross=False)  # fmt: skip
+    assert bare["cross"] == [] and np.array_equal(bare["frame_errors"], res["frame_errors"])
+    save_model_evaluation(bare, tmp_path / "split")
+    assert load_model_evaluation(tmp_path / "split")["cross"] == []
+    save_model_cross(alone, tmp_path / "split")
+    assert load_model_evaluation(tmp_path / "split")["cross"] == rows
+    write_report([load_model_evaluation(tmp_path / "split")], {"a": np.zeros(4), "b": np.zeros(4)},
+                 tmp_path / "split_report")  # fmt: skip
+    assert (tmp_path / "split_report/cross_identity.csv").read_text() == \
+        (tmp_path / "report/cross_identity.csv").read_text()  # fmt: skip
+    # bad input names the file: another model's rows in the folder, a model with no styles to transfer
+    save_model_cross({**alone, "name": "N"}, tmp_path / "split")
+    with pytest.raises(InputError, match="cross.json.*holds the cross of model N"):
+        load_model_evaluation(tmp_path / "split")
+    single = Trainer([a], _config(steps=0, expression_basis=True))
+    torch.save(single.model.state_dict(), tmp_path / "one.pt")
+    (tmp_path / "one.json").write_text(json.dumps(single.meta()))
+    with pytest.raises(InputError, match="one.json.*trained on one identity"):
+        evaluate_cross("S", tmp_path / "one.pt", tmp_path / "one.json", identities, truth)
 
 
 def test_per_model_evaluations_gather_into_the_same_table(tmp_path, monkeypatch):
@@ -188,6 +214,7 @@ def test_per_model_evaluations_gather_into_the_same_table(tmp_path, monkeypatch)
     assert back["identities"] == ["a", "b"] and back["codes"].shape[0] == 2 * 8
     # the style scores and the T-SNE come with the model's evaluation, and the report takes them as they are
     assert back["embedding"].shape == (16, 2) and np.allclose(back["embedding"], res["embedding"])
+    assert np.array_equal(back["embedding_index"], np.arange(16))  # fewer codes than a panel holds: every one
     assert back["disentanglement"] == direct["disentanglement"]["M"]
     later = evaluate_model("M-seed1", tmp_path / "m.pt", tmp_path / "m.json", identities)  # a later seed: no panel
     assert later["embedding"] is None and later["disentanglement"] == back["disentanglement"]
@@ -217,6 +244,16 @@ def test_per_model_evaluations_gather_into_the_same_table(tmp_path, monkeypatch)
                            {n: w["train_weights"] for n, (_, _, w) in identities.items()})  # fmt: skip
     assert np.array_equal(alone["codes"], res["codes"]) and np.array_equal(alone["labels"], res["labels"])
     assert np.array_equal(alone["embedding"], res["embedding"]) and alone["disentanglement"] == back["disentanglement"]
+    few = evaluate_codes("M", tmp_path / "m.pt", tmp_path / "m.json",
+                         {n: w["train_weights"] for n, (_, _, w) in identities.items()}, tsne_points=6)  # fmt: skip
+    assert few["embedding"].shape == (6, 2) and np.bincount(few["labels"][few["embedding_index"]]).tolist() == [3, 3]
+    assert np.array_equal(few["codes"], res["codes"]) and few["disentanglement"] == back["disentanglement"]
+    save_model_codes(few, tmp_path / "few")
+    save_model_evaluation(bare, tmp_path / "few")
+    kept = load_model_evaluation(tmp_path / "few")
+    assert np.array_equal(kept["embedding_index"], few["embedding_index"])
+    write_report([kept], {n: w["test_residual_mm"] for n, (_, _, w) in identities.items()}, tmp_path / "few_report")
+    assert (tmp_path / "few_report/tsne.png").stat().st_size > 1000
     save_model_codes(alone, tmp_path / "split")
     merged = load_model_evaluation(tmp_path / "split")
     assert np.array_equal(merged["codes"], back["codes"]) and np.array_equal(merged["embedding"], back["embedding"])
@@ -227,13 +264,38 @@ def test_per_model_evaluations_gather_into_the_same_table(tmp_path, monkeypatch)
     # bad input names the file: another model's codes in the folder, a single-identity model, missing weights
     other = {**alone, "name": "N"}
     save_model_codes(other, tmp_path / "split")
-    with pytest.raises(InputError, match="codes.json.*model N"):
+    with pytest.raises(InputError, match="codes.json.*holds the disentanglement of model N"):
         load_model_evaluation(tmp_path / "split")
     with pytest.raises(InputError, match="m.json.*whose blendweights were not given"):
         evaluate_codes("M", tmp_path / "m.pt", tmp_path / "m.json", {"a": identities["a"][2]["train_weights"]})
     with pytest.raises(InputError, match="w_a.npz: identity a: train_weights has shape .3, 5., the model takes 2"):
         evaluate_codes("M", tmp_path / "m.pt", tmp_path / "m.json", {n: np.zeros((3, 5)) for n in identities},
                        sources={"a": "w_a.npz", "b": "w_b.npz"})  # fmt: skip
+
+
+def test_the_tsne_panel_embeds_an_equal_sample_of_every_style(tmp_path):
+    """tsne_sample: n // S codes of each style, sorted, deterministic; every code for n = 0 or n >= their count.
+    A stored sample's embedding is drawn with its own codes' labels, and a bad index is refused naming the file."""
+    from physface.evaluate import _embedding_of, embed, tsne_sample
+
+    labels = np.repeat([0, 1, 2], [50, 30, 5])
+    idx = tsne_sample(labels, 30, seed=3)
+    assert np.all(np.diff(idx) > 0) and np.bincount(labels[idx]).tolist() == [10, 10, 5]  # style 2 has only 5
+    assert np.array_equal(idx, tsne_sample(labels, 30, seed=3)) and not np.array_equal(idx, tsne_sample(labels, 30))
+    assert np.array_equal(tsne_sample(labels, 0), np.arange(85)) and np.array_equal(tsne_sample(labels, 85),
+                                                                                    np.arange(85))  # fmt: skip
+    codes = np.random.default_rng(0).normal(size=(85, 4)) + 4.0 * np.eye(4)[labels]
+    emb, index = embed(codes, labels, points=30)
+    assert emb.shape == (len(index), 2) and np.array_equal(index, tsne_sample(labels, 30))
+    got = _embedding_of({"embedding": emb, "embedding_index": index}, labels, tmp_path / "codes.npz")
+    assert np.array_equal(got["embedding_index"], index)
+    old = _embedding_of({"embedding": np.zeros((85, 2))}, labels, "old.npz")  # an older file: every code embedded
+    assert np.array_equal(old["embedding_index"], np.arange(85))
+    assert len(index) == 25
+    with pytest.raises(InputError, match="codes.npz: embedding has 20 points"):
+        _embedding_of({"embedding": emb[:20], "embedding_index": index}, labels, tmp_path / "codes.npz")
+    with pytest.raises(InputError, match="codes.npz: embedding has 25 points"):
+        _embedding_of({"embedding": emb, "embedding_index": index + 80}, labels, tmp_path / "codes.npz")
 
 
 def test_the_seeds_of_a_model_make_one_row_with_their_spread(tmp_path):

@@ -15,7 +15,8 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 SNAKEMAKE = shutil.which("snakemake", path=os.path.dirname(sys.executable)) or shutil.which("snakemake")
-LEARNED = {"pretrain_mapping", "train_actuation", "finetune_contact", "evaluate_model", "evaluate_codes", "infer"}
+LEARNED = {"pretrain_mapping", "train_actuation", "finetune_contact", "evaluate_model", "evaluate_codes",
+           "evaluate_cross", "infer"}
 
 
 def _rules():
@@ -39,7 +40,7 @@ def test_every_rule_declares_threads_memory_and_runtime():
 
 
 TORCH_STAGES = ("synth", "pretrain-mapping", "fit-lattice", "train-actuation", "evaluate-model", "evaluate-codes",
-                "infer")  # fmt: skip
+                "evaluate-cross", "infer")  # fmt: skip
 
 
 def test_every_torch_stage_runs_with_the_threads_its_rule_declares():
@@ -124,17 +125,24 @@ import_ict: {{facekit: /nowhere/FaceXModel, bones: /nowhere/bones}}
     assert {"anna", "ict0"} <= by_rule["project_blendshapes"]
     assert f"--folder {folder} --name anna" in out
     assert "--coefficient-list '0.5,-0.5'" in out and f"--recording {rec}" in out
+    # the test frames' evaluation reads the training identities alone, the cross-identity scores the held-out
+    # identity and the truth too
     ev = re.search(r"physface evaluate-model .*", out).group(0)
-    assert "--identity anna" in ev and "--identity ict0" in ev
-    assert "--transfer-truth anna=" not in ev and "--transfer-truth ict0=" not in ev
-    assert "--identity id3 " in ev and "--weights results/id3/project_blendshapes/weights.npz" in ev
-    assert "--transfer-truth id3=results/id3/truth/transfer.npz" in ev
-    assert "--model-bases results/all/train_actuation/CSWL/bases.npz" in ev
+    assert "--identity anna" in ev and "--identity ict0" in ev and "--no-cross" in ev
+    assert "--identity id3 " not in ev and "--transfer-truth" not in ev
+    cross = re.search(r"physface evaluate-cross .*", out).group(0)
+    assert "--identity anna" in cross and "--identity ict0" in cross
+    assert "--transfer-truth anna=" not in cross and "--transfer-truth ict0=" not in cross
+    assert "--identity id3 " in cross and "--weights results/id3/project_blendshapes/weights.npz" in cross
+    assert "--transfer-truth id3=results/id3/truth/transfer.npz" in cross
+    assert "--model-bases results/all/train_actuation/CSWL/bases.npz" in ev and "--model-bases" in cross
 
 
 def test_the_training_identities_stages_run_before_the_held_out_ones(tmp_path):
     """Job priorities: every per-identity stage of a training identity, and the training, rank above the held-out
-    identity's stages, so that those run beside the training instead of before it."""
+    identity's stages, so that those run beside the training instead of before it; a training identity's capture
+    above its other stages, so that every capture starts before any mapping or lattice fit; a model's test-frame
+    evaluation above its codes and cross-identity scores, which run beside it."""
     if SNAKEMAKE is None:
         pytest.skip("snakemake is not installed")
     import snakemake.rules
@@ -154,6 +162,8 @@ def test_the_training_identities_stages_run_before_the_held_out_ones(tmp_path):
     for rule in per_identity:
         assert priority[(rule, "id3")] == 0, rule  # id3 is the tiny set's held-out identity
         for identity in ("id0", "id1", "id2"):
-            assert priority[(rule, identity)] == 1, (rule, identity)
+            assert priority[(rule, identity)] == (2 if rule == "synth" else 1), (rule, identity)
     assert all(priority[("fit_lattice", i)] == 1 for i in ("id0", "id1", "id2"))
     assert priority[("train_actuation", None)] == 1
+    assert priority[("evaluate_model", None)] == 1
+    assert priority[("evaluate_codes", None)] == priority[("evaluate_cross", None)] == 0

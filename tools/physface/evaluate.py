@@ -96,25 +96,53 @@ def load_generator(model_path, meta_path, device="cpu"):
     return model, meta
 
 
-def style_scores(name: str, model, train_weights: list[np.ndarray], seed: int = 0) -> dict:
+#: codes in a model's T-SNE panel (an equal sample of every style; the style scores use every code): the T-SNE of
+#: all 21,600 codes of the default data takes about 7 min on one core, of 6,000 about 45 s
+TSNE_POINTS = 6000
+
+
+def tsne_sample(labels: np.ndarray, n: int = TSNE_POINTS, seed: int = 0) -> np.ndarray:
+    """Sorted indices of the codes in a T-SNE panel: ``n // S`` drawn from each of the S styles (all of a style's
+    codes where it has fewer; every code when ``n`` is 0 or at least their count), deterministic in ``seed``."""
+    labels = np.asarray(labels)
+    if not n or n >= len(labels):
+        return np.arange(len(labels))
+    rng = np.random.default_rng(seed)
+    styles = np.unique(labels)
+    per = max(1, n // len(styles))
+    picks = [rng.permutation(np.flatnonzero(labels == s))[:per] for s in styles]
+    return np.sort(np.concatenate(picks))
+
+
+def embed(codes: np.ndarray, labels: np.ndarray, seed: int = 0, points: int = TSNE_POINTS) -> tuple:
+    """(T-SNE (n,2) of the :func:`tsne_sample` of the codes, the sample's indices (n,))."""
+    index = tsne_sample(labels, points, seed)
+    return tsne(codes[index], seed=seed), index
+
+
+def style_scores(name: str, model, train_weights: list[np.ndarray], seed: int = 0, tsne_points: int = TSNE_POINTS
+                 ) -> dict:  # fmt: skip
     """The modulation codes of a multi-identity model's every training blendweight vector (its identities'
     ``train_weights`` in training order, concatenated) with each style code, their kNN accuracy and silhouette by
-    style, and their T-SNE for a model name without a -seedN suffix (the report's panel): {codes, labels,
-    disentanglement, embedding (None for a later seed)}."""
+    style, and for a model name without a -seedN suffix (the report's panel) the T-SNE of ``tsne_points`` of them
+    (:func:`embed`): {codes, labels, disentanglement, embedding, embedding_index (both None for a later seed)}."""
     codes, labels = modulation_codes(model, np.concatenate(train_weights))
     scores = disentanglement(codes, labels, seed=seed)
     log.info("%s codes: kNN %.3f, silhouette %.3f", name, scores["knn_accuracy"], scores["silhouette"])
-    embedding = tsne(codes, seed=seed) if seed_base(name) == name else None  # one panel per model (its first seed)
-    return {"codes": codes, "labels": labels, "disentanglement": scores, "embedding": embedding}
+    embedding = index = None
+    if seed_base(name) == name:  # one panel per model (its first seed)
+        embedding, index = embed(codes, labels, seed=seed, points=tsne_points)
+    return {"codes": codes, "labels": labels, "disentanglement": scores, "embedding": embedding,
+            "embedding_index": index}  # fmt: skip
 
 
 def evaluate_codes(name: str, model_path, meta_path, train_weights: dict[str, np.ndarray], device="cpu",
-                   seed: int = 0, sources: dict | None = None) -> dict:  # fmt: skip
+                   seed: int = 0, sources: dict | None = None, tsne_points: int = TSNE_POINTS) -> dict:  # fmt: skip
     """:func:`style_scores` of a trained multi-identity model from its files and the training blendweights
     (name -> (n_i,K) ``train_weights`` of project_blendshapes) of the identities it was trained on: {name,
-    identities, codes, labels, disentanglement, embedding}. Needs no lattice, capture or simulation, so it runs
-    beside the model's test-frame evaluation (:func:`evaluate_model` with ``codes=False``). ``sources``: name ->
-    the file each identity's blendweights came from (named by the errors)."""
+    identities, codes, labels, disentanglement, embedding, embedding_index}. Needs no lattice, capture or
+    simulation, so it runs beside the model's test-frame evaluation (:func:`evaluate_model` with ``codes=False``).
+    ``sources``: name -> the file each identity's blendweights came from (named by the errors)."""
     from .io import InputError
 
     model, meta = load_generator(model_path, meta_path, device=device)
@@ -132,7 +160,8 @@ def evaluate_codes(name: str, model_path, meta_path, train_weights: dict[str, np
             raise InputError((sources or {}).get(n), f"identity {n}: train_weights has shape {shape}, the model "
                                                      f"takes {K} blendweights")  # fmt: skip
     return {"name": name, "identities": list(trained_on),
-            **style_scores(name, model, [train_weights[n] for n in trained_on], seed=seed)}  # fmt: skip
+            **style_scores(name, model, [train_weights[n] for n in trained_on], seed=seed,
+                           tsne_points=tsne_points)}  # fmt: skip
 
 
 def disentanglement(codes: np.ndarray, labels: np.ndarray, seed: int = 0, neighbours: int = 10) -> dict:
@@ -242,7 +271,8 @@ def held_out_frames(train_data: IdentityData, test_capture: dict, test_weights: 
 
 
 def evaluate_model(name: str, model_path, meta_path, identities: dict, device="cpu", truth: dict | None = None,
-                   rigs: dict | None = None, bases_path=None, seed: int = 0, codes: bool = True) -> dict:  # fmt: skip
+                   rigs: dict | None = None, bases_path=None, seed: int = 0, codes: bool = True, cross: bool = True,
+                   tsne_points: int = TSNE_POINTS) -> dict:  # fmt: skip
     """One trained model on the held-out test sequences of its training identities.
 
     identities : name -> (training IdentityData, test capture dict, weights dict of project_blendshapes), its
@@ -250,43 +280,82 @@ def evaluate_model(name: str, model_path, meta_path, identities: dict, device="c
     :func:`cross_identity`; bases_path : the model's bases.npz (default: beside ``model_path``), the training
     styles' bases that drive a held-out identity; seed : the T-SNE's. Returns {name, identities (trained on),
     frame_errors (T_all,) [mm], codes (n*S, M) and labels (n*S,), disentanglement (:func:`disentanglement` of
-    the codes) and embedding ((n*S, 2) T-SNE of the codes, the first seed's model only: the report's panel)
-    (multi-identity models with ``codes``; else None), cross (list of cross-identity rows)}. The style scores and
-    the T-SNE are made here, per model, so that models evaluated side by side share that work; with ``codes``
-    False they are left to :func:`evaluate_codes` (the workflow's job beside this one).
+    the codes), embedding and embedding_index (the T-SNE of ``tsne_points`` codes and their rows, the first seed's
+    model only: the report's panel) (multi-identity models with ``codes``; else None), cross (list of
+    cross-identity rows)}. The style scores and the T-SNE are made here, per model, so that models evaluated side
+    by side share that work; with ``codes`` False they are left to :func:`evaluate_codes`, with ``cross`` False
+    the cross-identity rows to :func:`evaluate_cross` (the workflow's jobs beside this one).
     """
+    trained_on = _trained_on(meta_path, identities)
+    ev, test_data = _test_trainer(model_path, meta_path, identities, trained_on, device, bases_path)
+    errs = [vertex_errors(reconstruct(ev, k, d.weights), d.frames_face) for k, d in enumerate(test_data)]
+    e = np.concatenate(errs)
+    log.info("%s: %.4f mm over %d test frames", name, e.mean(), len(e))
+    out = {"name": name, "identities": list(trained_on), "frame_errors": e, "codes": None, "labels": None,
+           "disentanglement": None, "embedding": None, "embedding_index": None, "cross": []}  # fmt: skip
+    if len(trained_on) > 1:
+        if codes:
+            train_w = [identities[n][2]["train_weights"] for n in trained_on]
+            out.update(style_scores(name, ev.model, train_w, seed, tsne_points=tsne_points))
+        if cross:
+            out["cross"] = _cross_rows(name, ev, trained_on, identities, truth, rigs, model_path, meta_path, device,
+                                       bases_path)  # fmt: skip
+    return out
 
+
+def evaluate_cross(name: str, model_path, meta_path, identities: dict, truth: dict, rigs: dict | None = None,
+                   bases_path=None, device="cpu") -> dict:
+    """The cross-identity rows of :func:`evaluate_model` alone (style transfer and retargeting against the truth,
+    arguments as there), without the test frames' reconstruction: the workflow's job beside the model's
+    evaluation. Returns {name, identities (trained on), cross}; a single-identity model has no styles to score
+    (InputError naming its model.json)."""
+    from .io import InputError
+
+    trained_on = _trained_on(meta_path, identities)
+    if len(trained_on) < 2:
+        raise InputError(meta_path, f"model {name} is trained on one identity ({trained_on}): it has no styles to "
+                                    "transfer")  # fmt: skip
+    ev, _ = _test_trainer(model_path, meta_path, identities, trained_on, device, bases_path)
+    rows = _cross_rows(name, ev, trained_on, identities, truth, rigs, model_path, meta_path, device, bases_path)
+    return {"name": name, "identities": list(trained_on), "cross": rows}
+
+
+def _trained_on(meta_path, identities: dict) -> list[str]:
+    """The model's training identities (its model.json), every one of them among ``identities``."""
     from .train import load_model_meta
 
-    meta = load_model_meta(meta_path)
-    trained_on = meta["identities"]
+    trained_on = load_model_meta(meta_path)["identities"]
     missing = [n for n in trained_on if n not in identities]
     if missing:
         from .io import InputError
 
         raise InputError(meta_path, f"trained on {missing}, which the evaluation was not given")
+    return trained_on
+
+
+def _test_trainer(model_path, meta_path, identities: dict, trained_on: list[str], device, bases_path
+                  ) -> tuple[Trainer, list[IdentityData]]:  # fmt: skip
+    """The model over its training identities with their test frames in place of the training frames, and those
+    identities' data (:func:`held_out_frames`)."""
     test_data = [held_out_frames(identities[n][0], identities[n][1], identities[n][2]["test_weights"])
                  for n in trained_on]  # fmt: skip
-    ev = load_model(model_path, meta_path, test_data, device=device, bases_path=bases_path)
-    errs = [vertex_errors(reconstruct(ev, k, d.weights), d.frames_face) for k, d in enumerate(test_data)]
-    e = np.concatenate(errs)
-    log.info("%s: %.4f mm over %d test frames", name, e.mean(), len(e))
-    out = {"name": name, "identities": list(trained_on), "frame_errors": e, "codes": None, "labels": None,
-           "disentanglement": None, "embedding": None, "cross": []}  # fmt: skip
-    if len(trained_on) > 1:
-        if codes:
-            out.update(style_scores(name, ev.model, [identities[n][2]["train_weights"] for n in trained_on], seed))
+    return load_model(model_path, meta_path, test_data, device=device, bases_path=bases_path), test_data
 
-        def unseen(target: str) -> Inference:
-            d, test, w = identities[target]
-            data = held_out_frames(d, test, w["test_weights"])
-            return Inference(model_path, meta_path, data, device=device, bases_path=bases_path)
 
-        for row in cross_identity(ev, trained_on, identities, truth or {}, rigs or {}, unseen=unseen):
-            out["cross"].append({"model": name, **row})
-            log.info("%s %s %s<-%s%s: %.4f mm", name, row["task"], row["target"], row["source"],
-                     f" (held-out {row['heldout']})" if row["heldout"] else "", row["error_mm"])  # fmt: skip
-    return out
+def _cross_rows(name, ev, trained_on, identities, truth, rigs, model_path, meta_path, device, bases_path) -> list:
+    """:func:`cross_identity`'s rows of model ``name`` (``ev``: its :func:`_test_trainer`), each logged."""
+
+    def unseen(target: str) -> Inference:
+        d, test, w = identities[target]
+        return Inference(model_path, meta_path, held_out_frames(d, test, w["test_weights"]), device=device,
+                         bases_path=bases_path)  # fmt: skip
+
+    rows = []
+    for row in cross_identity(ev, trained_on, identities, truth or {}, rigs or {}, unseen=unseen):
+        rows.append({"model": name, **row})
+        log.info("%s %s %s<-%s%s: %.4f mm", name, row["task"], row["target"], row["source"],
+                 f" (held-out {row['heldout']})" if row["heldout"] else "", row["error_mm"])  # fmt: skip
+    return rows
 
 
 def save_model_evaluation(result: dict, out_dir) -> None:
@@ -297,8 +366,7 @@ def save_model_evaluation(result: dict, out_dir) -> None:
     arrays = {"frame_errors": result["frame_errors"]}
     if result["codes"] is not None:
         arrays.update(codes=result["codes"], labels=result["labels"])
-    if result.get("embedding") is not None:
-        arrays["embedding"] = result["embedding"]
+    arrays.update(_embedding_arrays(result))
     meta = {k: result[k] for k in ("name", "identities", "cross")}
     if result.get("disentanglement") is not None:
         meta["disentanglement"] = result["disentanglement"]
@@ -310,10 +378,29 @@ def save_model_codes(result: dict, out_dir) -> None:
     of :func:`evaluate_codes`, beside the model's evaluation.{npz,json}."""
     from pathlib import Path
 
-    arrays = {"codes": result["codes"], "labels": result["labels"]}
-    if result.get("embedding") is not None:
-        arrays["embedding"] = result["embedding"]
+    arrays = {"codes": result["codes"], "labels": result["labels"], **_embedding_arrays(result)}
     _save_pair(Path(out_dir), "codes", arrays, {k: result[k] for k in ("name", "identities", "disentanglement")})
+
+
+def _embedding_arrays(result: dict) -> dict:
+    """The T-SNE panel's arrays of a result: embedding (n,2) and embedding_index (n,), or none."""
+    if result.get("embedding") is None:
+        return {}
+    index = result.get("embedding_index")
+    return {"embedding": result["embedding"],
+            "embedding_index": np.arange(len(result["embedding"])) if index is None else index}  # fmt: skip
+
+
+def save_model_cross(result: dict, out_dir) -> None:
+    """``out_dir``/cross.json (name, identities, cross): the result of :func:`evaluate_cross`, beside the model's
+    evaluation.{npz,json}."""
+    import json
+    from pathlib import Path
+
+    from .io import atomic_path
+
+    with atomic_path(Path(out_dir) / "cross.json") as tmp:
+        tmp.write_text(json.dumps({k: result[k] for k in ("name", "identities", "cross")}, indent=1))
 
 
 def _save_pair(out_dir, stem: str, arrays: dict, meta: dict) -> None:
@@ -330,8 +417,9 @@ def _save_pair(out_dir, stem: str, arrays: dict, meta: dict) -> None:
 
 def load_model_evaluation(folder) -> dict:
     """The result of :func:`save_model_evaluation`, with the codes, style scores and embedding of the folder's
-    codes.{npz,json} (:func:`save_model_codes`) where it has them (disentanglement and embedding None where the
-    folder has neither: a single-identity model, a later seed's model or an older evaluation)."""
+    codes.{npz,json} (:func:`save_model_codes`) and the cross-identity rows of its cross.json
+    (:func:`save_model_cross`, in place of evaluation.json's) where it has them (disentanglement and embedding
+    None where the folder has neither: a single-identity model, a later seed's model or an older evaluation)."""
     from pathlib import Path
 
     from .io import InputError, load_json, load_npz
@@ -342,17 +430,42 @@ def load_model_evaluation(folder) -> dict:
     meta = load_json(folder / "evaluation.json", ("name", "identities", "cross"), what="evaluation.json")
     arr = load_npz(folder / "evaluation.npz", required=("frame_errors",))
     out = {**meta, "frame_errors": arr["frame_errors"], "codes": arr.get("codes"), "labels": arr.get("labels"),
-           "disentanglement": meta.get("disentanglement"), "embedding": arr.get("embedding")}  # fmt: skip
+           "disentanglement": meta.get("disentanglement"),
+           **_embedding_of(arr, arr.get("labels"), folder / "evaluation.npz")}  # fmt: skip
+
+    def same_model(path, what):
+        other = load_json(path, ("name", "identities", what), what=path.name)
+        if (other["name"], other["identities"]) != (meta["name"], meta["identities"]):
+            theirs, ours = f"{other['name']} ({other['identities']})", f"{meta['name']} ({meta['identities']})"
+            raise InputError(path, f"holds the {what} of model {theirs}, not of {ours} as evaluation.json")
+        return other
+
     if (folder / "codes.json").is_file():
-        cm = load_json(folder / "codes.json", ("name", "identities", "disentanglement"), what="codes.json")
-        if (cm["name"], cm["identities"]) != (meta["name"], meta["identities"]):
-            theirs, ours = f"{cm['name']} ({cm['identities']})", f"{meta['name']} ({meta['identities']})"
-            raise InputError(folder / "codes.json", f"holds the codes of model {theirs}, not of {ours} as "
-                                                    "evaluation.json")  # fmt: skip
+        cm = same_model(folder / "codes.json", "disentanglement")
         ca = load_npz(folder / "codes.npz", required=("codes", "labels"))
         out.update(codes=ca["codes"], labels=ca["labels"], disentanglement=cm["disentanglement"],
-                   embedding=ca.get("embedding"))  # fmt: skip
+                   **_embedding_of(ca, ca["labels"], folder / "codes.npz"))  # fmt: skip
+    if (folder / "cross.json").is_file():
+        out["cross"] = same_model(folder / "cross.json", "cross")["cross"]
     return out
+
+
+def _embedding_of(arrays: dict, labels, path) -> dict:
+    """{embedding, embedding_index} of a loaded evaluation.npz / codes.npz (None where it has no embedding; the
+    index of every code where an older file has the embedding alone), checked against the codes' labels."""
+    from .io import InputError
+
+    emb = arrays.get("embedding")
+    if emb is None:
+        return {"embedding": None, "embedding_index": None}
+    index = arrays.get("embedding_index")
+    n = 0 if labels is None else len(labels)
+    if index is None and len(emb) == n:
+        index = np.arange(n)
+    if index is None or len(index) != len(emb) or (len(index) and (index.min() < 0 or index.max() >= n)):
+        raise InputError(path, f"embedding has {len(emb)} points, embedding_index does not pick as many of its {n} "
+                               "codes")  # fmt: skip
+    return {"embedding": emb, "embedding_index": index}
 
 
 def seed_base(name: str) -> str:
@@ -370,11 +483,13 @@ def seed_rows(results: list[dict]) -> list[tuple[str, float, float | None, int]]
             for n, v in groups.items()]  # fmt: skip
 
 
-def write_report(results: list[dict], rig_residuals: dict[str, np.ndarray], out_dir, seed: int = 0) -> dict:
+def write_report(results: list[dict], rig_residuals: dict[str, np.ndarray], out_dir, seed: int = 0,
+                 tsne_points: int = TSNE_POINTS) -> dict:  # fmt: skip
     """Table 1 (the rig row from the identities' test residuals, in training order; a model trained with several
     seeds as one row: the mean over seeds and their spread), per-frame errors, T-SNE and style scores and the
     cross-identity table from the per-model results; writes table1.csv, table1.md, errors.npz, scatter.png,
-    tsne.png, disentanglement.json, cross_identity.csv into ``out_dir``."""
+    tsne.png, disentanglement.json, cross_identity.csv into ``out_dir``. A result's stored T-SNE is drawn as it is;
+    for one without, ``tsne_points`` of its codes are embedded here."""
     import json
     from pathlib import Path
 
@@ -390,8 +505,12 @@ def write_report(results: list[dict], rig_residuals: dict[str, np.ndarray], out_
         if r["codes"] is not None:  # the scores and T-SNE of evaluate_model; made here for a result without them
             scores[r["name"]] = r.get("disentanglement") or disentanglement(r["codes"], r["labels"], seed=seed)
             if seed_base(r["name"]) == r["name"]:  # one T-SNE panel per model (its first seed)
-                emb = r.get("embedding")
-                embeddings[r["name"]] = (tsne(r["codes"], seed=seed) if emb is None else emb, r["labels"])
+                emb, index = r.get("embedding"), r.get("embedding_index")
+                if emb is None:
+                    emb, index = embed(r["codes"], r["labels"], seed=seed, points=tsne_points)
+                elif index is None:
+                    index = np.arange(len(emb))
+                embeddings[r["name"]] = (emb, np.asarray(r["labels"])[index])
         cross += r["cross"]
     fmt_std = lambda v: "" if v is None else f"{v:.6f}"  # noqa: E731
     with outputs_together():  # every report file or none
@@ -419,7 +538,7 @@ def write_report(results: list[dict], rig_residuals: dict[str, np.ndarray], out_
 
 def run_evaluation(models: list[tuple[str, str, str]], identities: dict[str, tuple[IdentityData, dict, dict]],
                    out_dir, device="cpu", seed: int = 0, progress: bool = False, truth: dict | None = None,
-                   rigs: dict | None = None) -> dict:  # fmt: skip
+                   rigs: dict | None = None, tsne_points: int = TSNE_POINTS) -> dict:  # fmt: skip
     """Table 1, per-frame errors, T-SNE and style scores, and cross-identity errors where truth is given, for
     several models in one go (:func:`evaluate_model` per model, then :func:`write_report`).
 
@@ -430,11 +549,12 @@ def run_evaluation(models: list[tuple[str, str, str]], identities: dict[str, tup
     """
     from tqdm.auto import tqdm
 
-    results = [evaluate_model(name, mp, mm, identities, device=device, truth=truth, rigs=rigs, seed=seed)
+    results = [evaluate_model(name, mp, mm, identities, device=device, truth=truth, rigs=rigs, seed=seed,
+                              tsne_points=tsne_points)
                for name, mp, mm in tqdm(models, desc="evaluate", disable=not progress)]  # fmt: skip
     trained = {n for r in results for n in r["identities"]}
     rig = {n: w["test_residual_mm"] for n, (_, _, w) in identities.items() if n in trained}
-    return write_report(results, rig, out_dir, seed)
+    return write_report(results, rig, out_dir, seed, tsne_points=tsne_points)
 
 
 #: the cross-identity table's row groups: (task, held-out side, baseline key, baseline label, task label)

@@ -102,10 +102,19 @@ def training_first(wildcards):
     return 1 if wildcards.identity in TRAIN_IDENTITIES else 0
 
 
+def synth_first(wildcards):
+    """Job priority of a synthetic identity's generator (the synth rule's job). A training identity's ranks
+    above its other stages, so that every training identity's capture starts before any mapping or lattice
+    fit; those shorter jobs then fill both cores up to the training, where the order among equal priorities
+    could leave one identity's whole chain, capture to lattice fit, to run last on one core. The held-out
+    identities' rank last."""
+    return 2 if wildcards.identity in TRAIN_IDENTITIES else 0
+
+
 # a function as a rule's priority needs a Snakemake that takes one (9.x); an older one runs them in any order
-IDENTITY_PRIORITY = (
-    training_first if hasattr(snakemake.rules.Rule, "expand_priority") else 0
-)
+PRIORITY_FUNCTIONS = hasattr(snakemake.rules.Rule, "expand_priority")
+IDENTITY_PRIORITY = training_first if PRIORITY_FUNCTIONS else 0
+SYNTH_PRIORITY = synth_first if PRIORITY_FUNCTIONS else 0
 
 
 def names_regex(names):
@@ -250,53 +259,67 @@ def table_models(table):
     return seeded(model_names(config["experiments"]["table1"]), TABLE1_SEEDS)
 
 
+def crossed_models(table):
+    """The table's models scored on style transfer and retargeting (evaluate_cross): those of
+    experiments.cross_identity (every seed) trained on several identities."""
+    return [
+        m
+        for m in coded_models(table)
+        if model_seed(m)[0] in config["experiments"]["cross_identity"]
+    ]
+
+
 def coded_models(table):
     """The table's models whose modulation codes are scored (evaluate_codes): those trained on several
     identities."""
     return [m for m in table_models(table) if len(model_identities(m)) > 1]
 
 
-def evaluation_identities(model):
-    """The identities evaluating a model reads: the training identities, and for a model scored on the
-    cross-identity tasks the scored held-out ones."""
-    cross = model_seed(model)[0] in config["experiments"]["cross_identity"]
+def evaluation_identities(cross=False):
+    """The identities evaluating a model reads: the training identities, and for its cross-identity scores
+    (``cross``: evaluate_cross) the scored held-out ones."""
     return TRAIN_IDENTITIES + (SCORED_HELDOUT if cross else [])
 
 
-def truth_identities(model):
-    """The evaluation identities with the generator's truth (synthetic ones)."""
-    return [i for i in evaluation_identities(model) if i in SYNTH_IDENTITIES]
+def truth_identities():
+    """The cross-identity evaluation's identities with the generator's truth (synthetic ones)."""
+    return [i for i in evaluation_identities(cross=True) if i in SYNTH_IDENTITIES]
 
 
-def evaluate_inputs(model):
-    """What evaluating a model needs: per evaluation identity its stage outputs and the synthetic identities'
-    truth, the model and its styles' bases."""
-    ids = evaluation_identities(model)
+def evaluate_inputs(model, cross=False):
+    """What evaluating a model needs: per evaluation identity its stage outputs (for ``cross``, evaluate_cross,
+    the synthetic identities' truth too), the model and its styles' bases."""
+    ids = evaluation_identities(cross)
     files = {
         k: [identity_inputs(i)[k] for i in ids]
         for k in PER_IDENTITY_INPUTS + ("test", "expressions")
     }
-    truth = truth_identities(model)
-    files["transfer_truth"] = expand(rules.synth_test.output.transfer, identity=truth)
-    files["retarget_truth"] = expand(rules.synth_test.output.retarget, identity=truth)
+    if cross:
+        truth = truth_identities()
+        files["transfer_truth"] = expand(
+            rules.synth_test.output.transfer, identity=truth
+        )
+        files["retarget_truth"] = expand(
+            rules.synth_test.output.retarget, identity=truth
+        )
     files["models"] = expand(rules.train_actuation.output.model, model=model)
     files["model_metas"] = expand(rules.train_actuation.output.meta, model=model)
     files["model_bases"] = expand(rules.train_actuation.output.bases, model=model)
     return files
 
 
-def evaluate_args(inputs, model):
-    """The per-identity options of physface evaluate-model."""
+def evaluate_args(inputs, model, cross=False):
+    """The per-identity options of physface evaluate-model (``cross``: of evaluate-cross, with the truth)."""
     args = per_identity_args(
         inputs,
-        evaluation_identities(model),
+        evaluation_identities(cross),
         PER_IDENTITY_INPUTS + ("test", "expressions"),
     )
-    if model_seed(model)[0] not in config["experiments"]["cross_identity"]:
+    if not cross:
         return args
     # synthetic identities carry cross-identity truth (style transfer, retargeting)
     for ident, transfer, retarget in zip(
-        truth_identities(model), inputs["transfer_truth"], inputs["retarget_truth"]
+        truth_identities(), inputs["transfer_truth"], inputs["retarget_truth"]
     ):
         args += (
             f" --transfer-truth {ident}={transfer} --retarget-truth {ident}={retarget}"

@@ -1,13 +1,15 @@
 # Evaluation (paper 5.1): Table 1, single vs multi-identity scatter, T-SNE and style scores.
 # Needs: the trained models (and their bases.npz) and, per training identity, its test capture, test blendweights,
-#        expressions and (synthetic identities) the generator's transfer/retarget truth; for the models of
+#        expressions and (synthetic identities, evaluate_cross) the generator's transfer/retarget truth; for the models of
 #        experiments.cross_identity the same of each held-out synthetic identity in a scored pair (a retargeting
 #        source onto a training identity, or a transfer target in a training identity's style).
-# Makes: results/all/evaluate/models/{model}/evaluation.{npz,json} (one model: test errors, cross-identity errors;
-#        models evaluate side by side), codes.{npz,json} beside them (a multi-identity model's modulation codes,
-#        their style scores and T-SNE: a job of its own that runs beside the evaluation) and results/all/evaluate/{table}/{table1.csv,
-#        table1.md, errors.npz, scatter.png, tsne.png, disentanglement.json, cross_identity.csv}
-#        ({table}: main - the models of experiments.variants; table1 - every Table 1 model).
+# Makes: results/all/evaluate/models/{model}/evaluation.{npz,json} (one model's test errors; models evaluate side
+#        by side), beside them codes.{npz,json} (a multi-identity model's modulation codes, their style scores and
+#        T-SNE) and cross.json (the style-transfer and retargeting errors of a model of
+#        experiments.cross_identity), each a job of its own that runs beside the test frames' evaluation, and
+#        results/all/evaluate/{table}/{table1.csv, table1.md, errors.npz, scatter.png, tsne.png,
+#        disentanglement.json, cross_identity.csv} ({table}: main - the models of experiments.variants; table1 -
+#        every Table 1 model).
 
 
 rule evaluate_model:
@@ -20,6 +22,8 @@ rule evaluate_model:
         "logs/evaluate/models/{model}.log",
     benchmark:
         "benchmarks/evaluate_model/{model}.tsv"
+    # the longest of a model's evaluation jobs: it starts first, its codes and cross-identity scores beside it
+    priority: 1
     conda:
         "../envs/physface.yaml"
     threads: 1
@@ -35,7 +39,35 @@ rule evaluate_model:
     shell:
         "physface evaluate-model {params.args} --model {wildcards.model}={input.models[0]} --model-meta {input.model_metas[0]}"
         " --model-bases {input.model_bases[0]}"
-        " --no-codes --threads {threads} --device {params.device} --seed {params.seed} --out-dir {params.out_dir}"
+        " --no-codes --no-cross --threads {threads} --device {params.device} --seed {params.seed} --out-dir {params.out_dir}"
+        " -v --no-progress 2> {log}"
+
+
+rule evaluate_cross:
+    input:
+        unpack(lambda wildcards: evaluate_inputs(wildcards.model, cross=True)),
+    output:
+        json="results/all/evaluate/models/{model}/cross.json",
+    log:
+        "logs/evaluate/cross/{model}.log",
+    benchmark:
+        "benchmarks/evaluate_cross/{model}.tsv"
+    conda:
+        "../envs/physface.yaml"
+    threads: 1
+    resources:
+        mem_mb=6000,
+        runtime=30,
+        gpu=GPUS,
+    params:
+        device=DEVICE,
+        args=lambda wildcards, input: evaluate_args(input, wildcards.model, cross=True),
+        out_dir=lambda wildcards, output: os.path.dirname(output.json),
+        seed=config["seed"],
+    shell:
+        "physface evaluate-cross {params.args} --model {wildcards.model}={input.models[0]} --model-meta {input.model_metas[0]}"
+        " --model-bases {input.model_bases[0]}"
+        " --threads {threads} --device {params.device} --seed {params.seed} --out-dir {params.out_dir}"
         " -v --no-progress 2> {log}"
 
 
@@ -69,10 +101,11 @@ rule evaluate_codes:
         ),
         out_dir=lambda wildcards, output: os.path.dirname(output.npz),
         seed=config["seed"],
+        tsne_points=config["experiments"]["tsne_points"],
     shell:
         "physface evaluate-codes {params.args} --model {wildcards.model}={input.model} --model-meta {input.meta}"
-        " --threads {threads} --device {params.device} --seed {params.seed} --out-dir {params.out_dir}"
-        " -v --no-progress 2> {log}"
+        " --tsne-points {params.tsne_points} --threads {threads} --device {params.device} --seed {params.seed}"
+        " --out-dir {params.out_dir} -v --no-progress 2> {log}"
 
 
 rule evaluate:
@@ -82,6 +115,9 @@ rule evaluate:
         ),
         codes=lambda wildcards: expand(
             rules.evaluate_codes.output.json, model=coded_models(wildcards.table)
+        ),
+        cross=lambda wildcards: expand(
+            rules.evaluate_cross.output.json, model=crossed_models(wildcards.table)
         ),
         weights=[identity_inputs(i)["weights"] for i in TRAIN_IDENTITIES],
     output:
@@ -129,5 +165,7 @@ rule evaluate:
         + "".join(f" --model-results {os.path.dirname(r)}" for r in input.results),
         out_dir=lambda wildcards, output: os.path.dirname(output.table),
         seed=config["seed"],
+        tsne_points=config["experiments"]["tsne_points"],
     shell:
-        "physface evaluate-report {params.args} --seed {params.seed} --out-dir {params.out_dir} -v --no-progress 2> {log}"
+        "physface evaluate-report {params.args} --tsne-points {params.tsne_points} --seed {params.seed}"
+        " --out-dir {params.out_dir} -v --no-progress 2> {log}"

@@ -30,7 +30,8 @@ rule synth:
         "benchmarks/synth/{identity}.tsv"
     wildcard_constraints:
         identity=names_regex(SYNTH_IDENTITIES),
-    priority: IDENTITY_PRIORITY
+    # a training identity's capture before any identity's mapping or lattice fit (common.smk, synth_first)
+    priority: SYNTH_PRIORITY
     conda:
         "../envs/physface.yaml"
     threads: 1

@@ -578,6 +578,13 @@ properties:
         type: array
         items: {enum: [N, CS, CSL, CSW, CSWL, displacement]}
         default: [CSWL, N]
+      tsne_points:
+        description: >-
+          Modulation codes in a model's T-SNE panel (tsne.png), an equal sample of every style; 0 embeds every
+          code. The style scores (kNN, silhouette) use every code.
+        type: integer
+        minimum: 0
+        default: 6000
       infer:
         description: >-
           The inference examples of the DAG, per training identity (rule infer_summary): its test sequence

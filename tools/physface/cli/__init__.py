@@ -23,6 +23,7 @@ COMMANDS = {
     "evaluate": "evaluate",
     "evaluate-model": "evaluate_model",
     "evaluate-codes": "evaluate_codes",
+    "evaluate-cross": "evaluate_cross",
     "evaluate-report": "evaluate_report",
     "infer": "infer",
     "infer-summary": "infer_summary",

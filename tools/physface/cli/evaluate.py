@@ -80,11 +80,16 @@ def identity_options(func):
     return func
 
 
-def model_options(example: str):
-    """``--model NAME=model.pt`` (one model, parsed by :func:`parse_model`) and ``--model-meta`` of evaluate-model
-    and evaluate-codes; ``example``: model names for the help."""
+def model_options(example: str, bases: bool = False):
+    """``--model NAME=model.pt`` (one model, parsed by :func:`parse_model`) and ``--model-meta`` of evaluate-model,
+    evaluate-codes and evaluate-cross (with ``bases``, ``--model-bases`` too); ``example``: model names for the
+    help."""
 
     def wrap(func):
+        if bases:
+            func = click.option("--model-bases", type=IN_FILE, default=None,
+                                help="Its bases.npz (the training styles' actuation bases, which drive a held-out "
+                                     "identity) [beside the model].")(func)  # fmt: skip
         func = click.option("--model-meta", required=True, type=IN_FILE,
                             help="Its model.json.")(func)  # fmt: skip
         return click.option("--model", "model_spec", required=True,
@@ -92,6 +97,15 @@ def model_options(example: str):
                                  "evaluate.")(func)  # fmt: skip
 
     return wrap
+
+
+def tsne_option(func):
+    """``--tsne-points``: the codes in a model's T-SNE panel."""
+    from ..evaluate import TSNE_POINTS
+
+    return click.option("--tsne-points", type=click.IntRange(min=0), default=TSNE_POINTS,
+                        help="Codes in a model's T-SNE panel, an equal sample of every style (0: every code); the "
+                             "style scores use every code.")(func)  # fmt: skip
 
 
 def parse_model(spec: str) -> tuple[str, str]:
@@ -111,11 +125,13 @@ def parse_model(spec: str) -> tuple[str, str]:
 @identity_options
 @click.option("--model", "models", multiple=True, required=True, help="NAME=model.pt (repeat per trained model).")
 @click.option("--model-meta", "model_metas", multiple=True, required=True, help="model.json, same order as --model.")
+@tsne_option
 @click.option("--out-dir", required=True, type=OUT_DIR, help="Output folder.")
 @threads_option()
 @common_options
 def command(identities, hexmesh, embedding, capture, test, meta, weights, mapping, mapping_meta, models, model_metas,
-            expressions, transfer_truth, retarget_truth, out_dir, threads, device, seed, progress):  # fmt: skip
+            expressions, transfer_truth, retarget_truth, tsne_points, out_dir, threads, device, seed,
+            progress):  # fmt: skip
     """Evaluate every trained model on the held-out test sequences of the training identities.
 
     Writes table1.csv / table1.md (mean per-vertex error in mm, with the linear blendshape rig), errors.npz
@@ -149,4 +165,5 @@ def command(identities, hexmesh, embedding, capture, test, meta, weights, mappin
     if len(models) != len(model_metas):
         raise click.BadParameter("give one --model-meta per --model", param_hint="--model-meta")
     parsed = [(*parse_model(m), mm) for m, mm in zip(models, model_metas)]
-    run_evaluation(parsed, data, out_dir, device=device, seed=seed, progress=progress, truth=cross, rigs=rigs)
+    run_evaluation(parsed, data, out_dir, device=device, seed=seed, progress=progress, truth=cross, rigs=rigs,
+                   tsne_points=tsne_points)  # fmt: skip

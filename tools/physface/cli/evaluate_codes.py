@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import click
 
-from .evaluate import model_options
+from .evaluate import model_options, tsne_option
 from .options import IN_FILE, OUT_DIR, check_per_identity, common_options, say, threads_option
 
 
@@ -15,14 +15,16 @@ from .options import IN_FILE, OUT_DIR, check_per_identity, common_options, say, 
               help="project_blendshapes/train_weights.npz (or weights.npz) per identity: its train_weights "
                    "are the codes' blendweights.")  # fmt: skip
 @model_options("CSWL, CSWL-seed1")
+@tsne_option
 @click.option("--out-dir", required=True, type=OUT_DIR, help="Output folder (the model's evaluate-model folder).")
 @threads_option()
 @common_options
-def command(identities, weights, model_spec, model_meta, out_dir, threads, device, seed, progress):
+def command(identities, weights, model_spec, model_meta, tsne_points, out_dir, threads, device, seed, progress):
     """Score how a multi-identity model separates its styles (paper Fig. 4), for `physface evaluate-report`.
 
     Writes codes.npz (codes: the modulation codes of every training blendweight vector with each style code;
-    labels: their style index; embedding: their T-SNE (--seed), for a model name without a -seedN suffix) and
+    labels: their style index; embedding, embedding_index: the T-SNE (--seed) of --tsne-points of them and
+    their rows, for a model name without a -seedN suffix) and
     codes.json (name, identities, disentanglement: the codes' kNN style accuracy, silhouette and point count).
     It reads no lattice, capture or test frame, so it runs beside `physface evaluate-model --no-codes`, which
     writes the rest of the model's evaluation into the same folder; evaluate-report reads both.
@@ -46,7 +48,7 @@ def command(identities, weights, model_spec, model_meta, out_dir, threads, devic
     torch.set_num_threads(threads)
     train_w = {n: load_npz(w, required=("train_weights",))["train_weights"] for n, w in zip(identities, weights)}
     result = evaluate_codes(name, model, model_meta, train_w, device=device, seed=seed,
-                            sources=dict(zip(identities, weights)))  # fmt: skip
+                            sources=dict(zip(identities, weights)), tsne_points=tsne_points)  # fmt: skip
     save_model_codes(result, out_dir)
     d = result["disentanglement"]
     say(f"{name}: {d['n_points']} codes, kNN {d['knn_accuracy']:.3f}, silhouette {d['silhouette']:.3f}")
