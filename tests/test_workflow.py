@@ -139,10 +139,12 @@ import_ict: {{facekit: /nowhere/FaceXModel, bones: /nowhere/bones}}
 
 
 def test_the_training_identities_stages_run_before_the_held_out_ones(tmp_path):
-    """Job priorities: every per-identity stage of a training identity, and the training, rank above the held-out
-    identity's stages, so that those run beside the training instead of before it; a training identity's capture
-    above its other stages, so that every capture starts before any mapping or lattice fit; a model's test-frame
-    evaluation above its codes and cross-identity scores, which run beside it."""
+    """Job priorities: every per-identity stage of a training identity, and the training, rank above the test
+    frames and the held-out identity's stages, so that those run beside the training instead of before it; a
+    training identity's capture above its other stages, so that every capture starts before any mapping or
+    lattice fit; a training identity's test frames above the held-out identity's stages (its model's test-frame
+    evaluation waits for them); a model's test-frame evaluation above its codes and cross-identity scores, which
+    run beside it."""
     if SNAKEMAKE is None:
         pytest.skip("snakemake is not installed")
     import snakemake.rules
@@ -158,12 +160,14 @@ def test_the_training_identities_stages_run_before_the_held_out_ones(tmp_path):
         w = re.search(r"wildcards: identity=(\w+)", body)
         p = re.search(r"priority: (\d+)", body)
         priority[(rule, w.group(1) if w else None)] = int(p.group(1)) if p else 0
-    per_identity = ("synth", "voxelize", "project_blendshapes", "pretrain_mapping")
-    for rule in per_identity:
-        assert priority[(rule, "id3")] == 0, rule  # id3 is the tiny set's held-out identity
+    per_identity = {"synth": 3, "voxelize": 2, "project_train": 2, "project_blendshapes": 2, "pretrain_mapping": 2,
+                    "synth_test": 1}  # fmt: skip
+    for rule, rank in per_identity.items():
+        if rule != "project_train":
+            assert priority[(rule, "id3")] == 0, rule  # id3 is the tiny set's held-out identity
         for identity in ("id0", "id1", "id2"):
-            assert priority[(rule, identity)] == (2 if rule == "synth" else 1), (rule, identity)
-    assert all(priority[("fit_lattice", i)] == 1 for i in ("id0", "id1", "id2"))
-    assert priority[("train_actuation", None)] == 1
+            assert priority[(rule, identity)] == rank, (rule, identity)
+    assert all(priority[("fit_lattice", i)] == 2 for i in ("id0", "id1", "id2"))
+    assert priority[("train_actuation", None)] == 2
     assert priority[("evaluate_model", None)] == 1
     assert priority[("evaluate_codes", None)] == priority[("evaluate_cross", None)] == 0

@@ -96,25 +96,35 @@ SCORED_HELDOUT = [
 
 
 def training_first(wildcards):
-    """Job priority of a per-identity stage: the training identities' stages before the held-out ones', so that
-    the training starts as early as it can and the held-out identities are made on the cores it leaves free.
+    """Job priority of a per-identity stage: the training identities' stages (2) before the held-out ones' (0), so
+    that the training starts as early as it can and the held-out identities are made on the cores it leaves free.
     """
-    return 1 if wildcards.identity in TRAIN_IDENTITIES else 0
+    return 2 if wildcards.identity in TRAIN_IDENTITIES else 0
 
 
 def synth_first(wildcards):
-    """Job priority of a synthetic identity's generator (the synth rule's job). A training identity's ranks
+    """Job priority of a synthetic identity's generator (the synth rule's job). A training identity's (3) ranks
     above its other stages, so that every training identity's capture starts before any mapping or lattice
     fit; those shorter jobs then fill both cores up to the training, where the order among equal priorities
     could leave one identity's whole chain, capture to lattice fit, to run last on one core. The held-out
-    identities' rank last."""
-    return 2 if wildcards.identity in TRAIN_IDENTITIES else 0
+    identities' rank last (0)."""
+    return 3 if wildcards.identity in TRAIN_IDENTITIES else 0
+
+
+def test_frames_first(wildcards):
+    """Job priority of a synthetic identity's test frames (the synth_test rule's job): below every stage the
+    training waits for, so they are made beside it; a training identity's (1) above the held-out identities'
+    stages (0), because its model's test-frame evaluation waits for them as the training ends, while the
+    held-out identities are needed only by the cross-identity scores, which run after the codes.
+    """
+    return 1 if wildcards.identity in TRAIN_IDENTITIES else 0
 
 
 # a function as a rule's priority needs a Snakemake that takes one (9.x); an older one runs them in any order
 PRIORITY_FUNCTIONS = hasattr(snakemake.rules.Rule, "expand_priority")
 IDENTITY_PRIORITY = training_first if PRIORITY_FUNCTIONS else 0
 SYNTH_PRIORITY = synth_first if PRIORITY_FUNCTIONS else 0
+TEST_PRIORITY = test_frames_first if PRIORITY_FUNCTIONS else 0
 
 
 def names_regex(names):

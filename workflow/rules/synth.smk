@@ -47,7 +47,8 @@ rule synth:
         " --out-capture {params.capture} --out-truth {params.truth} --threads {threads} -v --no-progress 2> {log}"
 
 
-# below every training identity's stage (priority 0): the cores the training leaves free make these
+# below every stage the training waits for: the core the training leaves free makes these (common.smk,
+# test_frames_first)
 rule synth_test:
     output:
         test="results/{identity}/capture/test.npz",
@@ -60,6 +61,7 @@ rule synth_test:
         "benchmarks/synth_test/{identity}.tsv"
     wildcard_constraints:
         identity=names_regex(SYNTH_IDENTITIES),
+    priority: TEST_PRIORITY
     conda:
         "../envs/physface.yaml"
     threads: 1

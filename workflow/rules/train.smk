@@ -55,7 +55,8 @@ rule train_actuation:
         "logs/train_actuation/{model}.log",
     benchmark:
         "benchmarks/train_actuation/{model}.tsv"
-    priority: 1
+    # as its identities' stages: above the test frames and the held-out identities, which it leaves a core for
+    priority: 2
     conda:
         "../envs/physface.yaml"
     # one torch thread: alone on 2 cores, a second made a training 9% faster (bench/RESULTS.md) and would keep the
