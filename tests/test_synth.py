@@ -183,13 +183,15 @@ def test_a_longer_capture_starts_with_the_shorter_ones_sequences():
 
 
 def test_only_synth_and_evaluation_touch_truth():
-    """No stage but the generator and the evaluation may reference an identity's truth/ folder."""
+    """No stage but the generator and the evaluation (physface/evaluate.py and the evaluate* commands) may
+    reference an identity's truth/ folder."""
     pkg = ROOT / "tools" / "physface"
     pattern = re.compile(r"""['"]truth['"/]|truth/|truth_dir|out[-_]truth|/\s*['"]truth""")
 
     def allowed(p):
-        name = p.parts[-1] if len(p.parts) == 1 else p.parts[0]
-        return p.parts[0] == "synth" or p.as_posix() == "cli/synth.py" or re.match(r"(eval|evaluate)(\.py|$)", name)
+        if p.parts[0] == "synth" or p.as_posix() == "cli/synth.py":
+            return True
+        return p.as_posix() == "evaluate.py" or (p.parts[0] == "cli" and re.fullmatch(r"evaluate(_\w+)?\.py", p.name))
 
     offenders = []
     for path in pkg.rglob("*.py"):
@@ -198,6 +200,8 @@ def test_only_synth_and_evaluation_touch_truth():
             offenders.append(rel.as_posix())
     assert offenders == []
     assert pattern.search((pkg / "cli" / "synth.py").read_text())  # the scan does see a reference
+    assert allowed(Path("cli/evaluate_cross.py")) and not allowed(Path("cli/infer.py"))
+    assert not allowed(Path("train.py"))
 
 
 @pytest.mark.parametrize(
