@@ -13,7 +13,15 @@ from click.testing import CliRunner
 from conftest import box_surface
 from physface.cli import main
 from physface.io import InputError, save_npz
-from physface.mapping import MappingConfig, MappingMLP, fit_mapping, load_mapping, mapping_jacobian
+from physface.mapping import (
+    MappingConfig,
+    MappingMLP,
+    elastic_residual,
+    fit_mapping,
+    load_mapping,
+    mapping_jacobian,
+    reverse_jacobian,
+)
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 ICT = DATA / "ict_facekit" / "FaceXModel"
@@ -65,9 +73,11 @@ def smooth_fit():
     return train(smooth_deformation)
 
 
-def test_jacobian_matches_finite_differences():
+@pytest.mark.parametrize("activation", ["silu", "tanh", "softplus"])
+@pytest.mark.parametrize("depth", [0, 1, 2])
+def test_jacobian_matches_finite_differences(activation, depth):
     torch.manual_seed(3)
-    phi = MappingMLP(CENTER, 10.0, width=16, depth=2).double()
+    phi = MappingMLP(CENTER, 10.0, width=16, depth=depth, activation=activation).double()
     for p in phi.parameters():  # a non-trivial map (the zero-initialised last layers would give J = I)
         torch.nn.init.normal_(p, std=0.5)
     x = torch.as_tensor(np.random.default_rng(0).uniform(0, 20, size=(5, 3)))
@@ -76,10 +86,33 @@ def test_jacobian_matches_finite_differences():
     fd = torch.stack([(phi(x + eps * e) - phi(x - eps * e)) / (2 * eps) for e in torch.eye(3, dtype=x.dtype)], dim=2)
     assert (J - torch.eye(3, dtype=x.dtype)).abs().max() > 0.1
     assert torch.allclose(J, fd, atol=1e-8), (J - fd).abs().max()
+    assert not J.requires_grad
+    # the forward-carried Jacobian is the reverse passes' to rounding
+    assert torch.allclose(J, reverse_jacobian(phi, x), atol=1e-12, rtol=0)
     # differentiable with respect to the parameters when asked
     Jg = mapping_jacobian(phi, x, create_graph=True)
     Jg.sum().backward()
     assert phi.mlp[0].weight.grad is not None and phi.mlp[0].weight.grad.abs().sum() > 0
+
+
+def test_forward_jacobian_gives_the_double_backward_gradient():
+    """The elastic term's parameter gradient through the forward-carried Jacobian equals the one through the
+    three reverse passes (the former double backward), parameter by parameter."""
+    torch.manual_seed(4)
+    phi = MappingMLP(CENTER, 10.0, width=16, depth=3).double()
+    for p in phi.parameters():
+        torch.nn.init.normal_(p, std=0.4)
+    x = torch.as_tensor(np.random.default_rng(1).uniform(0, 20, size=(64, 3)))
+    grads = []
+    for jac in (mapping_jacobian, reverse_jacobian):
+        phi.zero_grad()
+        elastic_residual(jac(phi, x, create_graph=True)).mean().backward()
+        grads.append({n: p.grad.clone() for n, p in phi.named_parameters() if p.grad is not None})
+    # every parameter but the last layer's bias (a constant offset) moves the Jacobian
+    assert set(grads[0]) == set(grads[1]) == {n for n, _ in phi.named_parameters()} - {"mlp.6.bias"}
+    for n, g in grads[0].items():
+        assert g.abs().max() > 0, n
+        assert torch.allclose(g, grads[1][n], atol=1e-12, rtol=1e-9), (n, (g - grads[1][n]).abs().max())
 
 
 def test_smooth_deformation_is_learned_without_folds(smooth_fit):
