@@ -139,13 +139,12 @@ class MappingMLP(nn.Module):
         in training (no double backward)."""
         h = (x - self.center) / self.scale
         layers = list(self.mlp)
-        T = None  # (3, n, w): d h / d x_n along each input axis
+        # (3, n, w): d h / d x_n along each input axis, from d x_n / d x_n = I
+        T = torch.eye(3, dtype=h.dtype, device=h.device)[:, None, :].expand(3, len(x), 3)
         for lin, act in zip(layers[:-1:2], layers[1::2]):
-            z = lin(h)
-            Tz = lin.weight.T[:, None, :].expand(3, len(x), -1) if T is None else T @ lin.weight.T
-            h, slope = _activation_slope(act, z)
-            T = slope * Tz
-        Jg = T @ layers[-1].weight.T if T is not None else layers[-1].weight.T[:, None, :].expand(3, len(x), -1)
+            h, slope = _activation_slope(act, lin(h))
+            T = slope * (T @ lin.weight.T)
+        Jg = T @ layers[-1].weight.T
         if self.skip is not None:
             Jg = Jg + self.skip.weight.T[:, None, :]
         return torch.eye(3, dtype=Jg.dtype, device=Jg.device) + Jg.permute(1, 2, 0)
