@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-import ipctk  # noqa: F401  (a dependency: missing it is a failure, not a skip)
+import ipctk  # a dependency: missing it is a failure, not a skip
 import numpy as np
 import pytest
 import torch
@@ -327,3 +327,20 @@ def test_the_contact_preconditioner_is_the_inverse_of_elastic_plus_contact_matri
         # the elastic part alone would be far off: the contact term matters here
         assert np.abs(np.linalg.solve(K3, r.ravel()).reshape(r.shape) - want).max() > 1e-3 * np.abs(want).max()
     assert solver._green.shape[1] == 5  # columns of the 5 distinct vertices, each solved once
+
+
+def test_the_contact_solve_uses_the_stages_thread_count(device):
+    """ipctk's thread pool follows torch's (the stage's --threads): a job declared with one thread uses one core in
+    the contact solve too, and the blocks' solution is the one of two threads."""
+    before = torch.get_num_threads()
+    try:
+        results = {}
+        for n in (2, 1):
+            torch.set_num_threads(n)
+            sim, A, W, faces = _pushing_blocks(device)
+            solver = ContactSolver(sim, W, faces, ContactConfig(dhat_mm=0.1, rtol=1e-6))
+            assert ipctk.get_num_threads() == n
+            results[n], _ = solver.solve(A, None, sim.mesh.nodes)
+        np.testing.assert_allclose(results[1], results[2], rtol=0, atol=1e-9)
+    finally:
+        torch.set_num_threads(before)

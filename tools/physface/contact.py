@@ -31,6 +31,18 @@ from .sim import ConvergenceError, Equilibrium, ShapeTargetingSim
 log = logging.getLogger("physface.contact")
 
 
+def ipc_toolkit():
+    """The ipctk module, its thread pool (TBB) limited to torch's thread count: the stage's ``--threads``, which the
+    workflow sets to the job's declared threads (ipctk's own default is every core, which oversubscribes a node
+    shared by side-by-side jobs)."""
+    import ipctk
+
+    n = torch.get_num_threads()
+    if ipctk.get_num_threads() != n:
+        ipctk.set_num_threads(n)
+    return ipctk
+
+
 @dataclass(frozen=True)
 class ContactConfig:
     """Settings of the contact solve (config key ``contact``)."""
@@ -147,8 +159,7 @@ def rest_contact_triangles(rest: np.ndarray, tri: np.ndarray, dhat_mm: float) ->
     """(F,) bool: the triangles tri (F,3) of the surface ``rest`` (V,3) that the barrier would hold apart at rest,
     found as ipctk's collision candidates within ``dhat_mm``, then again on what is left until none is (every
     triangle holding a vertex of such a pair: the slit of a mouth that tapers shut at its corners)."""
-    import ipctk
-
+    ipctk = ipc_toolkit()
     bad = np.zeros(len(tri), bool)
     for _ in range(10):
         if bad.all():
@@ -191,8 +202,7 @@ def surface_intersections(faces_seq: np.ndarray, tri: np.ndarray, lip_mask: np.n
     triangles tri (F,3). Returns {"intersecting": (T,) bool} and, with ``lip_mask`` (V,) bool, which regions
     touch in those frames: "lips" (the lip triangles among themselves), "skin" (the other triangles among
     themselves) and "lips_skin" (neither part alone intersects: the lips against the skin around them)."""
-    import ipctk
-
+    ipctk = ipc_toolkit()
     faces_seq = np.asarray(faces_seq, np.float64)
     T = len(faces_seq)
 
@@ -241,8 +251,7 @@ class ContactSolver:
 
     def __init__(self, sim: ShapeTargetingSim, proxy_weights: sp.spmatrix, proxy_faces: np.ndarray,
                  config: ContactConfig = ContactConfig()):  # fmt: skip
-        import ipctk
-
+        ipctk = ipc_toolkit()
         self.ipctk, self.sim, self.config = ipctk, sim, config
         self.Wc = sp.csr_matrix(proxy_weights)
         if self.Wc.shape[1] != sim.N:
