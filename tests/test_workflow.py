@@ -144,15 +144,22 @@ def test_the_training_identities_stages_run_before_the_held_out_ones(tmp_path):
     training identity's capture above its other stages, so that every capture starts before any mapping or
     lattice fit; a training identity's test frames above the held-out identity's stages (its model's test-frame
     evaluation waits for them); a model's test-frame evaluation above its codes and cross-identity scores, which
-    run beside it."""
+    run beside it; and every job the tables need above the inference examples, so that a whole run (the default
+    target) has its tables before its examples and videos."""
     if SNAKEMAKE is None:
         pytest.skip("snakemake is not installed")
     import snakemake.rules
 
     if not hasattr(snakemake.rules.Rule, "expand_priority"):
         pytest.skip("this Snakemake takes no function as a rule's priority (the workflow then runs without them)")
-    cmd = [SNAKEMAKE, "-n", "--snakefile", str(ROOT / "Snakefile"), "--configfile", str(ROOT / "tests/e2e/config.yaml"),
-           "--directory", str(tmp_path), "--", "results/all/evaluate/main/table1.csv"]  # fmt: skip
+    import yaml
+
+    # and a second held-out identity in no truth pair: nothing the tables need, so it ranks with the examples
+    cfg = yaml.safe_load((ROOT / "tests/e2e/config.yaml").read_text())
+    cfg["synth"]["identities"]["heldout"].append("id4")
+    (tmp_path / "config.yaml").write_text(yaml.safe_dump(cfg))
+    cmd = [SNAKEMAKE, "-n", "--snakefile", str(ROOT / "Snakefile"), "--configfile", str(tmp_path / "config.yaml"),
+           "--directory", str(tmp_path)]  # fmt: skip
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr[-3000:]
     priority = {}
@@ -160,14 +167,19 @@ def test_the_training_identities_stages_run_before_the_held_out_ones(tmp_path):
         w = re.search(r"wildcards: identity=(\w+)", body)
         p = re.search(r"priority: (\d+)", body)
         priority[(rule, w.group(1) if w else None)] = int(p.group(1)) if p else 0
-    per_identity = {"synth": 3, "voxelize": 2, "project_train": 2, "project_blendshapes": 2, "pretrain_mapping": 2,
-                    "synth_test": 1}  # fmt: skip
+    per_identity = {"synth": 4, "voxelize": 3, "project_train": 3, "project_blendshapes": 3, "pretrain_mapping": 3,
+                    "synth_test": 2}  # fmt: skip
     for rule, rank in per_identity.items():
         if rule != "project_train":
-            assert priority[(rule, "id3")] == 0, rule  # id3 is the tiny set's held-out identity
+            assert priority[(rule, "id3")] == 1, rule  # id3 is the tiny set's held-out identity, in its pairs
+            assert priority[(rule, "id4")] == 0, rule
         for identity in ("id0", "id1", "id2"):
             assert priority[(rule, identity)] == rank, (rule, identity)
-    assert all(priority[("fit_lattice", i)] == 2 for i in ("id0", "id1", "id2"))
-    assert priority[("train_actuation", None)] == 2
-    assert priority[("evaluate_model", None)] == 1
-    assert priority[("evaluate_codes", None)] == priority[("evaluate_cross", None)] == 0
+    assert all(priority[("fit_lattice", i)] == 3 for i in ("id0", "id1", "id2"))
+    assert priority[("train_actuation", None)] == 3
+    assert priority[("evaluate_model", None)] == 2
+    assert priority[("evaluate_codes", None)] == priority[("evaluate_cross", None)] == priority[("evaluate", None)] == 1
+    examples = {k: v for k, v in priority.items() if k[0] in ("infer", "video", "finetune_contact", "infer_summary")}
+    assert {k[0] for k in examples} == {"infer", "video", "finetune_contact", "infer_summary"}
+    assert set(examples.values()) == {0}
+    assert min(v for k, v in priority.items() if k not in examples and k[0] != "all" and k[1] != "id4") == 1

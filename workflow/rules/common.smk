@@ -95,29 +95,38 @@ SCORED_HELDOUT = [
 ]
 
 
+def ranked(wildcards, train_rank):
+    """A per-identity job's priority: ``train_rank`` for a training identity; 1 for a held-out identity that the
+    cross-identity scores need (SCORED_HELDOUT); 0, with the inference examples, for any other. So the training's
+    inputs come first, the held-out identities are made on the cores the training leaves free, and a whole run
+    has its tables before its examples and videos."""
+    if wildcards.identity in TRAIN_IDENTITIES:
+        return train_rank
+    return 1 if wildcards.identity in SCORED_HELDOUT else 0
+
+
 def training_first(wildcards):
-    """Job priority of a per-identity stage: the training identities' stages (2) before the held-out ones' (0), so
-    that the training starts as early as it can and the held-out identities are made on the cores it leaves free.
-    """
-    return 2 if wildcards.identity in TRAIN_IDENTITIES else 0
+    """Job priority of a per-identity stage: the training identities' stages (3) before the held-out ones'
+    (:func:`ranked`), so that the training starts as early as it can."""
+    return ranked(wildcards, 3)
 
 
 def synth_first(wildcards):
-    """Job priority of a synthetic identity's generator (the synth rule's job). A training identity's (3) ranks
+    """Job priority of a synthetic identity's generator (the synth rule's job). A training identity's (4) ranks
     above its other stages, so that every training identity's capture starts before any mapping or lattice
     fit; those shorter jobs then fill both cores up to the training, where the order among equal priorities
-    could leave one identity's whole chain, capture to lattice fit, to run last on one core. The held-out
-    identities' rank last (0)."""
-    return 3 if wildcards.identity in TRAIN_IDENTITIES else 0
+    could leave one identity's whole chain, capture to lattice fit, to run last on one core.
+    """
+    return ranked(wildcards, 4)
 
 
 def test_frames_first(wildcards):
     """Job priority of a synthetic identity's test frames (the synth_test rule's job): below every stage the
-    training waits for, so they are made beside it; a training identity's (1) above the held-out identities'
-    stages (0), because its model's test-frame evaluation waits for them as the training ends, while the
-    held-out identities are needed only by the cross-identity scores, which run after the codes.
+    training waits for, so they are made beside it; a training identity's (2) above the held-out identities'
+    stages, because its model's test-frame evaluation waits for them as the training ends, while the held-out
+    identities are needed only by the cross-identity scores, which run after the codes.
     """
-    return 1 if wildcards.identity in TRAIN_IDENTITIES else 0
+    return ranked(wildcards, 2)
 
 
 # a function as a rule's priority needs a Snakemake that takes one (9.x); an older one runs them in any order

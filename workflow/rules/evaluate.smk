@@ -23,7 +23,7 @@ rule evaluate_model:
     benchmark:
         "benchmarks/evaluate_model/{model}.tsv"
     # the longest of a model's evaluation jobs: it starts first, its codes and cross-identity scores beside it
-    priority: 1
+    priority: 2
     conda:
         "../envs/physface.yaml"
     threads: 1
@@ -52,6 +52,8 @@ rule evaluate_cross:
         "logs/evaluate/cross/{model}.log",
     benchmark:
         "benchmarks/evaluate_cross/{model}.tsv"
+    # the cross-identity scores, the codes and the tables: above the inference examples (common.smk)
+    priority: 1
     conda:
         "../envs/physface.yaml"
     threads: 1
@@ -87,6 +89,7 @@ rule evaluate_codes:
         "logs/evaluate/codes/{model}.log",
     benchmark:
         "benchmarks/evaluate_codes/{model}.tsv"
+    priority: 1
     conda:
         "../envs/physface.yaml"
     threads: 1
@@ -152,6 +155,7 @@ rule evaluate:
         "logs/evaluate/{table}.log",
     benchmark:
         "benchmarks/evaluate/{table}.tsv"
+    priority: 1
     conda:
         "../envs/physface.yaml"
     threads: 1

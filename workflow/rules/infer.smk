@@ -10,6 +10,7 @@ wildcard_constraints:
     task="|".join(INFER_TASKS),
 
 
+# the examples keep the default priority (0): every job the tables need ranks above them (common.smk, ranked)
 rule infer:
     input:
         unpack(infer_inputs),

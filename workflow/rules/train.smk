@@ -56,7 +56,7 @@ rule train_actuation:
     benchmark:
         "benchmarks/train_actuation/{model}.tsv"
     # as its identities' stages: above the test frames and the held-out identities, which it leaves a core for
-    priority: 2
+    priority: 3
     conda:
         "../envs/physface.yaml"
     # one torch thread: alone on 2 cores, a second made a training 9% faster (bench/RESULTS.md) and would keep the
