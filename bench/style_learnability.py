@@ -60,6 +60,16 @@ def fit_mlp(X: np.ndarray, Y: np.ndarray, steps: int = 3000, width: int = 64, se
     return lambda Z: net(torch.tensor(Z, dtype=torch.float32)).detach().numpy()
 
 
+def scored_style(base: SynthConfig, name: str):
+    """An identity's style, its static expressions' channels C (K,C), 1000 test frames' blendweights and channels,
+    and the rig's (``c = b``) squared channel error per frame on them."""
+    style = sample_style(base, name)
+    C = channels(style, np.eye(base.n_expressions))
+    bv, _ = sample_curves(dataclasses.replace(base, n_test_frames=1000), name, "test")
+    av = channels(style, bv)
+    return style, C, bv, av, ((bv @ C - av) ** 2).sum(1).mean()
+
+
 def rbf(X: np.ndarray, Y: np.ndarray, g: float) -> np.ndarray:
     return np.exp(-g / 20 * ((X[:, None] - Y[None]) ** 2).sum(-1))
 
@@ -87,16 +97,11 @@ def fit_ridge(kernel, params, b: np.ndarray, r: np.ndarray, hold: np.ndarray, ri
 
 
 def anova_runs(base: SynthConfig, names: list[str]) -> None:
-    K = base.n_expressions
     kernels = [("RBF", rbf, [(g,) for g in (0.25, 0.5, 1, 2, 4, 8)]),
                ("order 2", anova, [(g, w2) for g in (0.5, 1, 2, 4, 8) for w2 in (0.3, 1, 3, 10)]),
                ("order 3", anova, [(g, w2, w3) for g in (1, 2, 4, 8) for w2 in (1, 3, 10) for w3 in (0.3, 1, 3)])]
     for name in names:
-        style = sample_style(base, name)
-        C = channels(style, np.eye(K))
-        bv, _ = sample_curves(dataclasses.replace(base, n_test_frames=1000), name, "test")
-        av = channels(style, bv)
-        e_lin = ((bv @ C - av) ** 2).sum(1).mean()
+        style, C, bv, av, e_lin = scored_style(base, name)
         for n in (600, 1200):
             bt, seq = sample_curves(dataclasses.replace(base, n_train_frames=n), name, "train")
             r = channels(style, bt) - bt @ C
@@ -116,13 +121,8 @@ def main(names: list[str]) -> None:
     if additive:
         anova_runs(base, names)
         return
-    K = base.n_expressions
     for name in names:
-        style = sample_style(base, name)
-        C = channels(style, np.eye(K))
-        bv, _ = sample_curves(dataclasses.replace(base, n_test_frames=1000), name, "test")
-        av = channels(style, bv)
-        e_lin = ((bv @ C - av) ** 2).sum(1).mean()
+        style, C, bv, av, e_lin = scored_style(base, name)
         print(f"{name}: c = b {e_lin:.4f} (squared channel error per frame)")
         for n, fps in KERNEL_RUNS if kernel else RUNS:
             bt, seq = sample_curves(dataclasses.replace(base, n_train_frames=n, fps=fps), name, "train")
