@@ -25,16 +25,12 @@ from pathlib import Path
 import numpy as np
 import yaml
 from physface.synth.generate import SynthConfig, sample_curves, sample_style
-from style_learnability import channels
+from style_learnability import channels, rbf, scored_style
 
 ROOT = Path(__file__).resolve().parents[1]
 RHOS = (0.0, 0.1, 0.3, 1.0)
 GAMMAS = (1.0, 2.0, 4.0)
 RIDGES = (1e-3, 1e-2)
-
-
-def rbf(X: np.ndarray, Y: np.ndarray, g: float) -> np.ndarray:
-    return np.exp(-g / 20 * ((X[:, None] - Y[None]) ** 2).sum(-1))
 
 
 def multitask(data: list[dict], rho: float, g: float, lam: float, part: str):
@@ -73,10 +69,9 @@ def main() -> None:
     data = []
     for n in train:
         b, seq = sample_curves(cfg, n, "train")
-        bv, _ = sample_curves(test_cfg, n, "test")
-        cv = channels(styles[n], bv)
-        data.append({"b": b, "hold": seq == seq[-1], "r": channels(styles[n], b) - b @ basis[n], "bv": bv,
-                     "rv": cv - bv @ basis[n], "rig": float(((bv @ basis[n] - cv) ** 2).sum(1).mean())})  # fmt: skip
+        style, C, bv, cv, rig = scored_style(cfg, n)
+        data.append({"b": b, "hold": seq == seq[-1], "r": channels(style, b) - b @ C, "bv": bv, "rv": cv - bv @ C,
+                     "rig": float(rig)})  # fmt: skip
     for rho in RHOS:
         scores = {}
         for g in GAMMAS:
